@@ -1,0 +1,5 @@
+import sys
+
+from tdrl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,319 @@
+"""Tabular RL from the lecture: Q-iteration by dynamic programming and sample-based Q-learning.
+
+Bellman optimality equation (lecture):  Q*(s, a) = E_{s'~P}[ r(s, a) + γ max_a' Q*(s', a') ]
+Q-iteration:   Q_0 = 0,  Q_{k+1}(s, a) = r(s, a) + γ Σ_s' P(s'|s, a) max_a' Q_k(s', a')
+Policy:        a*(s) = argmax_a Q*(s, a)
+Q-learning:    y = r + γ (1 − terminated) max_a' Q(s', a'),   Q(s, a) ← Q(s, a) + α (y − Q(s, a))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from tdrl.config import check_run_settings
+from tdrl.envs import make_env
+from tdrl.envs.model import TabularModel, grid_shape, tabular_model
+from tdrl.errors import ConfigError, UserError
+from tdrl.evaluation import Policy, episode_seed, evaluate_policy
+from tdrl.plotting import grid_table, plot_values_and_policy
+from tdrl.run import Run
+from tdrl.utils import rng_state, seed_everything, set_rng_state
+
+# ---- the math ----------------------------------------------------------------------------
+
+
+def bellman_backup(Q: np.ndarray, model: TabularModel, gamma: float) -> np.ndarray:
+    """One sweep of Q-iteration over all (s, a) at once: r + γ P · max_a' Q (terminal V = 0)."""
+    V = Q.max(axis=1) * ~model.terminal  # (S,) max_a' Q_k(s', a'); an ended episode earns nothing
+    return model.r + gamma * model.P @ V  # (S, A) = (S, A) + (S, A, S') @ (S',)
+
+
+def q_iteration(model: TabularModel, gamma: float, tol: float = 1e-10,
+                max_sweeps: int = 10_000) -> tuple[np.ndarray, list[float]]:
+    """Iterate the Bellman backup from Q_0 = 0 until the residual max|Q_{k+1} − Q_k| < tol."""
+    Q = np.zeros_like(model.r)
+    residuals: list[float] = []
+    for _ in range(max_sweeps):
+        Q_next = bellman_backup(Q, model, gamma)
+        residuals.append(float(np.abs(Q_next - Q).max()))
+        Q = Q_next
+        if residuals[-1] < tol:
+            break
+    return Q, residuals
+
+
+def greedy_policy(Q: np.ndarray) -> np.ndarray:
+    """a*(s) = argmax_a Q*(s, a) (first maximiser on ties)."""
+    return Q.argmax(axis=1)
+
+
+def q_learning_target(rew: float, next_q: np.ndarray, terminated: bool, gamma: float) -> float:
+    """y = r + γ (1 − terminated) max_a' Q(s', a'); truncation still bootstraps."""
+    return rew + gamma * (1.0 - float(terminated)) * float(next_q.max())
+
+
+def linear_schedule(start: float, end: float, fraction: float, step: int, total: int) -> float:
+    """Linear from `start` to `end` over the first `fraction` of `total` steps, then flat."""
+    span = max(fraction * total, 1.0)
+    return start + (end - start) * min(step / span, 1.0)
+
+
+# ---- configs -----------------------------------------------------------------------------
+
+
+def _check_common(cfg: Any) -> None:
+    check_run_settings(cfg)
+    if not 0.0 <= cfg.gamma <= 1.0:
+        raise ConfigError(f"gamma must be in [0, 1], got {cfg.gamma}")
+    if cfg.num_envs != 1:
+        raise ConfigError("tabular methods step one env; use --num-envs 1")
+
+
+@dataclass(frozen=True)
+class QIterationConfig:
+    env: str = "tdrl/GridWorld-v0"
+    """Gymnasium id of an env that exposes a tabular model (grid world, FrozenLake, Taxi, ...)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make, e.g. slip=0.2 or is_slippery=false."""
+    seed: int = 0
+    """Seed for evaluation episodes (DP itself is deterministic)."""
+    total_steps: int = 10_000
+    """Maximum number of Bellman sweeps (DP reads the model, so the step axis counts sweeps)."""
+    gamma: float = 0.9
+    """Discount factor γ."""
+    tol: float = 1e-10
+    """Stop when the Bellman residual max|Q_{k+1} − Q_k| falls below this."""
+    device: str = "cpu"
+    """Unused by tabular methods (NumPy); kept for the shared interface."""
+    num_envs: int = 1
+    """Tabular methods use one environment."""
+    eval_episodes: int = 10
+    """Greedy-policy episodes run after solving."""
+    log_every: int = 1
+    """Log the residual every this many sweeps."""
+    checkpoint_every: int = 100
+    """Checkpoint every this many sweeps (0: only at the end)."""
+    threads: int = 1
+    """Torch intra-op threads (unused by tabular methods)."""
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        if self.tol <= 0:
+            raise ConfigError(f"tol must be > 0, got {self.tol}")
+
+
+@dataclass(frozen=True)
+class QLearningConfig:
+    env: str = "tdrl/GridWorld-v0"
+    """Gymnasium id of an env with Discrete observations and actions."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make, e.g. random_start=true."""
+    seed: int = 0
+    """Seed of exploration, tie-breaking and episode resets."""
+    total_steps: int = 50_000
+    """Environment steps to learn from."""
+    gamma: float = 0.9
+    """Discount factor γ."""
+    lr: float = 0.5
+    """Step size α (initial value for the decaying schedules)."""
+    lr_schedule: Literal["constant", "linear", "visits"] = "constant"
+    """constant α; linear to lr_end over total_steps; visits: α = lr / n(s, a)^lr_power."""
+    lr_end: float = 0.01
+    """Final α of the linear schedule."""
+    lr_power: float = 0.8
+    """Exponent ω of the visit-count schedule (Robbins–Monro needs 0.5 < ω ≤ 1)."""
+    eps_start: float = 1.0
+    """Initial ε of ε-greedy exploration."""
+    eps_end: float = 0.05
+    """Final ε."""
+    exploration_fraction: float = 0.5
+    """Fraction of total_steps over which ε decays linearly."""
+    device: str = "cpu"
+    """Unused by tabular methods (NumPy); kept for the shared interface."""
+    num_envs: int = 1
+    """Tabular methods use one environment."""
+    eval_episodes: int = 10
+    """Greedy-policy episodes at the end of training."""
+    log_every: int = 1_000
+    """Log metrics every this many env steps."""
+    checkpoint_every: int = 10_000
+    """Checkpoint (at the next episode end) every this many env steps; 0: only at the end."""
+    threads: int = 1
+    """Torch intra-op threads (unused by tabular methods)."""
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        for name in ("lr", "lr_end", "eps_start", "eps_end", "exploration_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.lr == 0.0:
+            raise ConfigError("lr must be > 0; try --lr 0.5")
+        if not 0.5 < self.lr_power <= 1.0:
+            raise ConfigError(f"lr_power must be in (0.5, 1], got {self.lr_power}")
+
+
+# ---- Q-iteration -------------------------------------------------------------------------
+
+
+def train_q_iteration(cfg: QIterationConfig, run: Run) -> dict[str, Any]:
+    env = make_env(cfg.env, **cfg.env_kwargs)
+    model = tabular_model(env)
+    state = run.resume_state
+    Q = state["Q"].numpy() if state else np.zeros_like(model.r)
+    residuals: list[float] = list(state["residuals"]) if state else []
+    progress = run.progress(cfg.total_steps, "q_iteration")
+    sweep = run.start_step
+    while sweep < cfg.total_steps and not (residuals and residuals[-1] < cfg.tol):
+        Q_next = bellman_backup(Q, model, cfg.gamma)
+        residuals.append(float(np.abs(Q_next - Q).max()))
+        Q, sweep = Q_next, sweep + 1
+        if sweep % cfg.log_every == 0 or residuals[-1] < cfg.tol:
+            run.log(sweep, {"dp/bellman_residual": residuals[-1]})
+        progress.update(sweep, residual=residuals[-1])
+        if cfg.checkpoint_every and sweep % cfg.checkpoint_every == 0:
+            run.save_checkpoint(sweep, {"Q": Q, "residuals": residuals})
+    progress.close()
+    run.save_checkpoint(sweep, {"Q": Q, "residuals": residuals})
+    converged = bool(residuals) and residuals[-1] < cfg.tol
+    summary = {"sweeps": sweep, "bellman_residual": residuals[-1] if residuals else 0.0,
+               "converged": converged}
+    if not converged:
+        print(f"warning: not converged after {sweep} sweeps (residual {residuals[-1]:.2e} ≥ tol "
+              f"{cfg.tol:g}); raise --total-steps or --tol")
+    return summary | _report(cfg, run, env, model, Q, "Q-iteration", sweep)
+
+
+# ---- Q-learning --------------------------------------------------------------------------
+
+
+def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
+    env = make_env(cfg.env, **cfg.env_kwargs)
+    _require_discrete(env, cfg.env)
+    n_states, n_actions = int(env.observation_space.n), int(env.action_space.n)
+    rng = seed_everything(cfg.seed)
+    env.action_space.seed(cfg.seed)
+    model = _model_or_none(env)
+    Q_star = q_iteration(model, cfg.gamma)[0] if model is not None else None
+
+    Q = np.zeros((n_states, n_actions))
+    visits = np.zeros((n_states, n_actions), dtype=np.int64)
+    step, episode = run.start_step, 0
+    if run.resume_state is not None:
+        Q, visits = run.resume_state["Q"].numpy(), run.resume_state["visits"].numpy()
+        episode = run.resume_state["episode"]
+        set_rng_state(rng, run.resume_state["rng"])
+
+    recent_returns: list[float] = []
+    recent_lengths: list[int] = []
+    last_checkpoint = step
+    progress = run.progress(cfg.total_steps, "q_learning")
+    while step < cfg.total_steps:
+        # seeding every reset from (seed, episode) makes a resumed run replay exactly
+        obs, _ = env.reset(seed=episode_seed(cfg.seed, episode, stream=0))
+        ep_return, ep_length, done = 0.0, 0, False
+        while not done and step < cfg.total_steps:
+            eps = linear_schedule(cfg.eps_start, cfg.eps_end, cfg.exploration_fraction,
+                                  step, cfg.total_steps)
+            if rng.random() < eps:
+                act = int(rng.integers(n_actions))
+            else:  # random tie-break: with Q_0 = 0 a fixed argmax would never explore
+                act = int(rng.choice(np.flatnonzero(Q[obs] == Q[obs].max())))
+            next_obs, rew, terminated, truncated, _ = env.step(act)
+            visits[obs, act] += 1
+            alpha = _step_size(cfg, step, visits[obs, act])
+            y = q_learning_target(float(rew), Q[next_obs], terminated, cfg.gamma)
+            Q[obs, act] += alpha * (y - Q[obs, act])
+            obs, step = next_obs, step + 1
+            ep_return, ep_length = ep_return + float(rew), ep_length + 1
+            done = terminated or truncated
+            if step % cfg.log_every == 0:
+                metrics = {"train/epsilon": eps, "train/lr": alpha}
+                if recent_returns:
+                    metrics["train/episode_return"] = float(np.mean(recent_returns))
+                    metrics["train/episode_length"] = float(np.mean(recent_lengths))
+                    recent_returns, recent_lengths = [], []
+                if Q_star is not None:
+                    metrics["train/q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
+                run.log(step, metrics)
+            progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
+        if done:
+            episode += 1
+            recent_returns.append(ep_return)
+            recent_lengths.append(ep_length)
+        if cfg.checkpoint_every and step - last_checkpoint >= cfg.checkpoint_every and done:
+            last_checkpoint = step
+            run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng))
+    progress.close()
+    run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng))
+    summary: dict[str, Any] = {"episodes": episode}
+    if Q_star is not None:
+        summary["q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
+    return summary | _report(cfg, run, env, model, Q, "Q-learning", step)
+
+
+def _q_learning_state(Q: np.ndarray, visits: np.ndarray, episode: int,
+                      rng: np.random.Generator) -> dict[str, Any]:
+    return {"Q": Q.copy(), "visits": visits.copy(), "episode": episode, "rng": rng_state(rng)}
+
+
+def _step_size(cfg: QLearningConfig, step: int, n_visits: int) -> float:
+    if cfg.lr_schedule == "linear":
+        return linear_schedule(cfg.lr, cfg.lr_end, 1.0, step, cfg.total_steps)
+    if cfg.lr_schedule == "visits":
+        return cfg.lr / n_visits**cfg.lr_power
+    return cfg.lr
+
+
+def _require_discrete(env: Any, env_id: str) -> None:
+    import gymnasium as gym
+
+    if not (isinstance(env.observation_space, gym.spaces.Discrete)
+            and isinstance(env.action_space, gym.spaces.Discrete)):
+        raise UserError(f"tabular Q-learning needs Discrete observations and actions; '{env_id}' "
+                        f"has {env.observation_space} / {env.action_space}: use dqn instead")
+
+
+def _model_or_none(env: Any) -> TabularModel | None:
+    try:
+        return tabular_model(env)
+    except UserError:
+        return None
+
+
+# ---- shared output -----------------------------------------------------------------------
+
+
+def _report(cfg: Any, run: Run, env: Any, model: TabularModel | None, Q: np.ndarray,
+            title: str, step: int) -> dict[str, Any]:
+    """Save Q, print values and policy, draw them, and evaluate the greedy policy."""
+    np.save(run.dir / "q_table.npy", Q)
+    policy = greedy_policy(Q)
+    terminal = model.terminal if model is not None else np.zeros(len(Q), dtype=bool)
+    V = Q.max(axis=1) * ~terminal
+    out: dict[str, Any] = {}
+    shape = grid_shape(env)
+    if shape is not None and shape[0] * shape[1] == len(Q):
+        print(f"{title} on {cfg.env} (γ={cfg.gamma}): V*(s) and greedy policy a*(s)")
+        print(grid_table(V, policy, shape, terminal))
+        out["picture"] = str(plot_values_and_policy(
+            V, policy, shape, terminal, run.dir / "values_policy.png",
+            f"{title}: V* and greedy policy, {cfg.env}, γ={cfg.gamma}"))
+    if cfg.eval_episodes:
+        result = evaluate_policy(env, table_policy(Q), cfg.eval_episodes, seed=cfg.seed)
+        run.log(step, {"eval/return_mean": result["return_mean"],
+                       "eval/length_mean": result["length_mean"]})
+        out |= {"eval_return_mean": result["return_mean"], "eval_length_mean": result["length_mean"]}
+    return out
+
+
+def table_policy(Q: np.ndarray) -> Policy:
+    table = greedy_policy(Q)
+    return lambda obs: int(table[int(obs)])
+
+
+def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
+    """Greedy policy from a q_iteration or q_learning checkpoint."""
+    return table_policy(payload["state"]["Q"].numpy())

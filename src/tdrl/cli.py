@@ -1,0 +1,208 @@
+"""`tdrl` command line: train | eval | plot | list | grasp.
+
+User errors print one line (`tdrl: error: ...`) and exit with code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from tdrl.config import add_config_arguments, field_types, flag, from_dict, to_dict
+from tdrl.errors import UserError
+from tdrl.utils import did_you_mean
+
+EXAMPLES = """examples:
+  tdrl train q_iteration --env tdrl/GridWorld-v0 --gamma 0.9
+  tdrl train q_learning --env FrozenLake-v1 --env-kwargs is_slippery=true --total-steps 200000
+  tdrl train --resume runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000
+  tdrl eval runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000 --episodes 20 --json
+  tdrl plot runs/q_learning-* --out curves.png
+  tdrl list
+"""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse whose errors are one-line UserErrors instead of usage dumps."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UserError(f"{message}; see `{self.prog} --help`")
+
+
+def _train_parser(algo: str | None, defaults: dict[str, Any] | None, cls: type | None) -> Parser:
+    p = Parser(prog=f"tdrl train {algo}" if algo else "tdrl train",
+               description="Train an algorithm. Flags override the preset, which overrides the "
+               "defaults; every config field is a flag.", add_help=False,
+               formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
+    p.add_argument("algo", nargs="?", help="algorithm name (see `tdrl list`)")
+    p.add_argument("-h", "--help", action="store_true", help="show this help and exit")
+    p.add_argument("--config", type=Path, help="YAML preset to use instead of the automatic one")
+    p.add_argument("--no-preset", action="store_true", help="ignore configs/<algo>/<env>.yaml")
+    p.add_argument("--run-dir", type=Path, help="where to write the run (default: runs/...)")
+    p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    if cls is not None:
+        group = p.add_argument_group(f"{algo} config")
+        add_config_arguments(group, cls, defaults or {})  # type: ignore[arg-type]
+    return p
+
+
+def _split_known(parser: Parser, argv: list[str]) -> argparse.Namespace:
+    ns, unknown = parser.parse_known_args(argv)
+    if unknown:
+        bad = next((u for u in unknown if u.startswith("-")), unknown[0])
+        options = [o for a in parser._actions for o in a.option_strings]  # noqa: SLF001
+        raise UserError(f"unknown option '{bad}'{did_you_mean(bad.split('=')[0], options)}; "
+                        f"see `{parser.prog} --help`")
+    return ns
+
+
+def cmd_train(argv: list[str]) -> int:
+    from tdrl.api import resolve_config, train
+    from tdrl.registry import ALGOS, get_algo
+    from tdrl.run import read_run_config
+
+    first, _ = _train_parser(None, None, None).parse_known_args(argv)
+    algo = first.algo
+    if algo is None and first.resume is not None:
+        algo = read_run_config(first.resume)[0]
+    if algo is None:
+        if first.help:
+            _train_parser(None, None, None).print_help()
+            print("\nalgorithms: " + ", ".join(ALGOS))
+            return 0
+        raise UserError("name an algorithm: `tdrl train ALGO` (one of: " + ", ".join(ALGOS) + ")")
+    cls = get_algo(algo).config_cls()
+    env_flag = next((argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--env"), None)
+    env_flag = env_flag or next((a.split("=", 1)[1] for a in argv if a.startswith("--env=")), None)
+    if first.resume is not None:
+        defaults = read_run_config(first.resume)[1]
+    else:
+        notes: list[str] = []
+        defaults = to_dict(resolve_config(algo, env_flag, first.config,
+                                          use_preset=not first.no_preset, notes=notes))
+    parser = _train_parser(algo, defaults, cls)
+    ns = _split_known(parser, argv)
+    if ns.help:
+        parser.print_help()
+        return 0
+    overrides = {k: getattr(ns, k) for k in field_types(cls) if hasattr(ns, k)}
+    if ns.resume is not None:
+        result = train(algo, resume=ns.resume, progress=not ns.quiet, **overrides)
+    else:
+        env = overrides.pop("env", None)
+        result = train(algo, env, config=ns.config, run_dir=ns.run_dir, progress=not ns.quiet,
+                       use_preset=not ns.no_preset, **overrides)
+    print(f"done: {_fmt(result.summary)}")
+    print(f"results in {result.run_dir}  (tensorboard --logdir {result.run_dir.parent})")
+    return 0
+
+
+def _fmt(summary: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                     for k, v in summary.items())
+
+
+def cmd_eval(argv: list[str]) -> int:
+    from tdrl.api import evaluate
+    from tdrl.config import _cli_converter
+
+    p = Parser(prog="tdrl eval", description="Evaluate the latest (or a given) checkpoint.")
+    p.add_argument("path", type=Path, help="run dir or checkpoint file")
+    p.add_argument("--episodes", type=int, help="episodes to run (default: the config's eval_episodes)")
+    p.add_argument("--checkpoint", type=Path, help="a specific checkpoint file of the run")
+    p.add_argument("--seed", type=int, help="seed of the evaluation episodes")
+    p.add_argument("--device", default="cpu", help="auto | cpu | cuda")
+    p.add_argument("--env-kwargs", type=_cli_converter("env_kwargs", dict), default={},
+                   metavar="K=V,...", help="extra gymnasium.make kwargs, e.g. split=test")
+    p.add_argument("--video", type=Path, metavar="DIR", help="record every episode as MP4 into DIR")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    ns = p.parse_args(argv)
+    result = evaluate(ns.path, ns.episodes, checkpoint_file=ns.checkpoint, seed=ns.seed,
+                      video_dir=ns.video, device=ns.device, env_kwargs=ns.env_kwargs)
+    if ns.json:
+        print(json.dumps(result))
+        return 0
+    line = (f"{result['algo']} on {result['env']}: return {result['return_mean']:.3f} ± "
+            f"{result['return_std']:.3f}, length {result['length_mean']:.1f} "
+            f"over {result['episodes']} episodes")
+    if "success_rate" in result:
+        line += f", success {100 * result['success_rate']:.1f}% ± {100 * result['success_stderr']:.1f}"
+    print(line)
+    if ns.video:
+        print(f"videos in {ns.video}")
+    return 0
+
+
+def cmd_plot(argv: list[str]) -> int:
+    from tdrl.plotting import plot_learning_curves
+
+    p = Parser(prog="tdrl plot", description="Learning curves of one or many runs (seeds shaded).")
+    p.add_argument("run_dirs", type=Path, nargs="+", help="run directories")
+    p.add_argument("--out", type=Path, help="PNG to write (default: learning_curves.png, or "
+                   "inside the run dir for a single run)")
+    p.add_argument("--metric", help="column of metrics.csv (default: eval/return_mean, "
+                   "train/episode_return or dp/bellman_residual, whichever exists)")
+    ns = p.parse_args(argv)
+    out = ns.out or (ns.run_dirs[0] / "learning_curve.png" if len(ns.run_dirs) == 1
+                     else Path("learning_curves.png"))
+    print(f"wrote {plot_learning_curves(ns.run_dirs, out, ns.metric)}")
+    return 0
+
+
+def cmd_list(argv: list[str]) -> int:
+    from tdrl.envs import tdrl_env_ids
+    from tdrl.registry import ALGOS, list_presets
+
+    Parser(prog="tdrl list", description="Algorithms, presets and tdrl's envs.").parse_args(argv)
+    print("algorithms:")
+    for spec in ALGOS.values():
+        mark = "" if spec.available() else "  (not available in this build)"
+        print(f"  {spec.name:12s} {spec.summary}{mark}")
+    print("presets (configs/<algo>/<env>.yaml):")
+    for algo, names in list_presets().items():
+        print(f"  {algo:12s} {', '.join(names)}")
+    print("tdrl envs:")
+    for env_id in tdrl_env_ids():
+        print(f"  {env_id}")
+    return 0
+
+
+def cmd_grasp(argv: list[str]) -> int:
+    try:
+        from tdrl.envs.grasp.cli import main as grasp_main
+    except ModuleNotFoundError as e:
+        raise UserError(f"`tdrl grasp` needs the grasp extra (missing '{e.name}'); "
+                        f"run: pip install 'tdrl[grasp]'") from e
+    return grasp_main(argv)
+
+
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "plot": cmd_plot, "list": cmd_list,
+            "grasp": cmd_grasp}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: tdrl {train,eval,plot,list,grasp} ...\n\n" + EXAMPLES)
+        return 0
+    if argv[0] == "--version":
+        from tdrl import __version__
+
+        print(f"tdrl {__version__}")
+        return 0
+    command = COMMANDS.get(argv[0])
+    try:
+        if command is None:
+            raise UserError(f"unknown command '{argv[0]}'{did_you_mean(argv[0], COMMANDS)}; "
+                            f"commands: {', '.join(COMMANDS)}")
+        return command(argv[1:])
+    except UserError as e:
+        print(f"tdrl: error: {e}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["flag", "from_dict", "main"]

@@ -1,0 +1,20 @@
+"""User-facing errors.
+
+A `UserError` is something the person at the keyboard can fix (an unknown env id, a bad
+hyperparameter, a missing checkpoint). The CLI prints its message as one line and exits with
+code 2, without a traceback; the Python API lets it propagate like any exception.
+"""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """A problem in the user's input; the message names the problem and the fix."""
+
+
+class ConfigError(UserError, ValueError):
+    """A configuration value or preset key is invalid."""
+
+
+class CheckpointError(UserError):
+    """A checkpoint is missing, truncated, tampered with, or belongs to another algorithm."""

@@ -1,0 +1,63 @@
+"""Run a fixed policy for whole episodes and summarise what a user compares: the real return."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from tdrl.errors import UserError
+
+Policy = Callable[[Any], Any]
+"""Maps one observation to one action, acting deterministically (greedy / mean action)."""
+
+
+def episode_seed(seed: int, episode: int, stream: int) -> int:
+    """Independent, reproducible reset seeds: stream 0 trains, stream 1 evaluates."""
+    return int(np.random.SeedSequence([seed, stream, episode]).generate_state(1)[0])
+
+
+def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
+                    video_dir: Path | None = None) -> dict[str, Any]:
+    """Mean/std of undiscounted episode return and length; `success_rate` when info has it."""
+    if video_dir is not None:
+        env = _record(env, video_dir)
+    returns, lengths, successes = [], [], []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=episode_seed(seed, ep, stream=1))
+        total, length, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            total += float(reward)
+            length += 1
+            done = terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+        if "success" in info:
+            successes.append(bool(info["success"]))
+    env.close()
+    result: dict[str, Any] = {
+        "episodes": episodes,
+        "return_mean": float(np.mean(returns)) if returns else float("nan"),
+        "return_std": float(np.std(returns)) if returns else float("nan"),
+        "length_mean": float(np.mean(lengths)) if lengths else float("nan"),
+        "returns": returns,
+    }
+    if successes:
+        result["success_rate"] = float(np.mean(successes))
+        result["success_stderr"] = float(np.std(successes) / np.sqrt(len(successes)))
+    return result
+
+
+def _record(env: gym.Env, video_dir: Path) -> gym.Env:
+    if env.render_mode != "rgb_array":
+        raise UserError("video needs an env made with render_mode='rgb_array'")
+    try:
+        import moviepy  # noqa: F401  (RecordVideo writes through moviepy)
+    except ImportError as e:
+        raise UserError("--video needs moviepy; run: pip install 'tdrl[video]'") from e
+    return gym.wrappers.RecordVideo(env, str(video_dir), episode_trigger=lambda _: True,
+                                    disable_logger=True)
