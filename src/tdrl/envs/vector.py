@@ -1,0 +1,55 @@
+"""Vectorised environments for collection, with the autoreset mode chosen explicitly.
+
+Gymnasium ≥ 1.0 defaults to NEXT_STEP autoreset: after an episode ends, the *next* `step()`
+resets that sub-env, ignores its action and returns reward 0 — a fake transition that must never
+reach a replay buffer. tdrl uses SAME_STEP instead: the step that ends an episode already returns
+the reset observation, and the true final observation comes in `info["final_obs"]`.
+`real_next_obs` puts it back, so s' is always the state the action actually led to.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from tdrl.envs import check_env_id
+from tdrl.errors import UserError
+
+
+def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None = None,
+                 wrappers: list[Callable[[gym.Env], gym.Env]] | None = None,
+                 asynchronous: bool = False) -> gym.vector.VectorEnv:
+    """`num_envs` copies of `env_id` with SAME_STEP autoreset and episode statistics."""
+    check_env_id(env_id)
+    try:
+        envs = gym.make_vec(
+            env_id, num_envs=num_envs, vectorization_mode="async" if asynchronous else "sync",
+            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+            wrappers=wrappers, **(env_kwargs or {}))
+    except ModuleNotFoundError as e:
+        raise UserError(f"env '{env_id}' needs the missing package '{e.name}'; pip install it") from e
+    except (gym.error.Error, TypeError, ValueError) as e:
+        raise UserError(f"cannot make env '{env_id}' with {env_kwargs or 'no kwargs'}: {e}") from e
+    return gym.wrappers.vector.RecordEpisodeStatistics(envs)
+
+
+def real_next_obs(next_obs: np.ndarray, infos: dict[str, Any]) -> np.ndarray:
+    """s' for every sub-env: the final observation where an episode just ended."""
+    if "_final_obs" not in infos or not np.any(infos["_final_obs"]):
+        return next_obs
+    real = np.array(next_obs, copy=True)
+    for i in np.flatnonzero(infos["_final_obs"]):
+        real[i] = infos["final_obs"][i]
+    return real
+
+
+def finished_episodes(infos: dict[str, Any]) -> list[tuple[float, int]]:
+    """(return, length) of the episodes that ended this step (RecordEpisodeStatistics)."""
+    if "_episode" not in infos:
+        return []
+    mask = infos["_episode"]
+    return [(float(infos["episode"]["r"][i]), int(infos["episode"]["l"][i]))
+            for i in np.flatnonzero(mask)]
