@@ -26,9 +26,13 @@ from tdrl.utils import rng_state, seed_everything, set_rng_state
 
 
 def bellman_backup(Q: np.ndarray, model: TabularModel, gamma: float) -> np.ndarray:
-    """One sweep of Q-iteration over all (s, a) at once: r + γ P · max_a' Q (terminal V = 0)."""
-    V = Q.max(axis=1) * ~model.terminal  # (S,) max_a' Q_k(s', a'); an ended episode earns nothing
-    return model.r + gamma * model.P @ V  # (S, A) = (S, A) + (S, A, S') @ (S',)
+    """One sweep of Q-iteration over all (s, a) at once: r + γ Σ_s' P(s'|s,a)(1 − d) max_a' Q.
+
+    `P_cont` is P with the transitions that end the episode removed: after them nothing more is
+    earned, which is the lecture's (1 − d) factor.
+    """
+    V = Q.max(axis=1)  # (S',) max_a' Q_k(s', a')
+    return model.r + gamma * model.P_cont @ V  # (S, A) = (S, A) + (S, A, S') @ (S',)
 
 
 def q_iteration(model: TabularModel, gamma: float, tol: float = 1e-10,

@@ -77,7 +77,7 @@ class GridWorld(gym.Env):
         terminal = np.zeros(n_states, dtype=bool)
         terminal[goal] = True
         r = P[:, :, goal] * ~terminal[:, None]  # reward 1 for entering the goal
-        return TabularModel(P=P, r=r, terminal=terminal)
+        return TabularModel.from_terminal_states(P, r, terminal)
 
     def model(self) -> TabularModel:
         return self._model
