@@ -32,7 +32,7 @@ def test_every_available_algorithm_has_the_shared_fields_and_docs():
 def test_unknown_preset_key_fails_with_suggestion(tmp_path: Path):
     preset = tmp_path / "p.yaml"
     preset.write_text("gama: 0.5\n")
-    with pytest.raises(ConfigError, match="unknown key 'gama'.*did you mean 'gamma'"):
+    with pytest.raises(ConfigError, match=r"unknown key 'gama'.*did you mean 'gamma'"):
         resolve_config("q_learning", config=preset)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -63,7 +65,7 @@ def test_grid_layout_matches_the_lecture():
 def test_residual_contracts_by_gamma(grid_solution):
     _, _, residuals = grid_solution
     assert residuals[-1] < 1e-10
-    for prev, nxt in zip(residuals, residuals[1:], strict=False):
+    for prev, nxt in itertools.pairwise(residuals):
         assert nxt <= GAMMA * prev + 1e-12
 
 

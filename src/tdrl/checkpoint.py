@@ -71,6 +71,11 @@ def load(path: Path, algo: str | None = None, map_location: str | torch.device =
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint '{path}' does not exist; check the path or the run dir")
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; a cut-off one has no index
+        raise CheckpointError(
+            f"checkpoint '{path}' is truncated or corrupt (not a complete torch archive); "
+            f"delete it to fall back to the previous one, or pick another with --checkpoint"
+        )
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:

@@ -54,7 +54,7 @@ def _split_known(parser: Parser, argv: list[str]) -> argparse.Namespace:
     ns, unknown = parser.parse_known_args(argv)
     if unknown:
         bad = next((u for u in unknown if u.startswith("-")), unknown[0])
-        options = [o for a in parser._actions for o in a.option_strings]  # noqa: SLF001
+        options = [o for a in parser._actions for o in a.option_strings]
         raise UserError(f"unknown option '{bad}'{did_you_mean(bad.split('=')[0], options)}; "
                         f"see `{parser.prog} --help`")
     return ns

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import torch
@@ -12,7 +13,7 @@ def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.ReLU,
         output_activation: type[nn.Module] | None = None) -> nn.Sequential:
     """Linear layers `sizes[0] -> ... -> sizes[-1]` with `activation` between them."""
     layers: list[nn.Module] = []
-    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
         layers.append(nn.Linear(fan_in, fan_out))
         last = i == len(sizes) - 2
         if not last:

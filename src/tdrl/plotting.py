@@ -9,11 +9,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: files, never windows
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from tdrl.errors import UserError  # noqa: E402
-from tdrl.run import read_run_config  # noqa: E402
+from tdrl.errors import UserError
+from tdrl.run import read_run_config
 
 ARROWS = "←↓→↑"  # Gymnasium toy-text action order: left, down, right, up
 PREFERRED_METRICS = ("eval/return_mean", "train/episode_return", "dp/bellman_residual")

@@ -205,13 +205,14 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
     Q = np.zeros((n_states, n_actions))
     visits = np.zeros((n_states, n_actions), dtype=np.int64)
     step, episode = run.start_step, 0
+    recent_returns: list[float] = []  # episodes finished since the last log line
+    recent_lengths: list[int] = []
     if run.resume_state is not None:
         Q, visits = run.resume_state["Q"].numpy(), run.resume_state["visits"].numpy()
         episode = run.resume_state["episode"]
+        recent_returns, recent_lengths = run.resume_state["recent"]
         set_rng_state(rng, run.resume_state["rng"])
 
-    recent_returns: list[float] = []
-    recent_lengths: list[int] = []
     last_checkpoint = step
     progress = run.progress(cfg.total_steps, "q_learning")
     while step < cfg.total_steps:
@@ -249,18 +250,21 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
             recent_lengths.append(ep_length)
         if cfg.checkpoint_every and step - last_checkpoint >= cfg.checkpoint_every and done:
             last_checkpoint = step
-            run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng))
+            run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng,
+                                                        recent_returns, recent_lengths))
     progress.close()
-    run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng))
+    run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng, recent_returns,
+                                                recent_lengths))
     summary: dict[str, Any] = {"episodes": episode}
     if Q_star is not None:
         summary["q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
     return summary | _report(cfg, run, env, model, Q, "Q-learning", step)
 
 
-def _q_learning_state(Q: np.ndarray, visits: np.ndarray, episode: int,
-                      rng: np.random.Generator) -> dict[str, Any]:
-    return {"Q": Q.copy(), "visits": visits.copy(), "episode": episode, "rng": rng_state(rng)}
+def _q_learning_state(Q: np.ndarray, visits: np.ndarray, episode: int, rng: np.random.Generator,
+                      recent_returns: list[float], recent_lengths: list[int]) -> dict[str, Any]:
+    return {"Q": Q.copy(), "visits": visits.copy(), "episode": episode, "rng": rng_state(rng),
+            "recent": [list(recent_returns), list(recent_lengths)]}
 
 
 def _step_size(cfg: QLearningConfig, step: int, n_visits: int) -> float:

@@ -4,8 +4,8 @@ States are cell indices `row * 12 + col` (row 0 is the top). Actions follow Gymn
 toy-text order: 0 left, 1 down, 2 right, 3 up. Moving into the border leaves the agent where
 it is. Entering the goal pays 1 and ends the episode; every other transition pays 0. With
 `random_start=True` each episode starts in a uniformly drawn non-goal cell (default: the
-top-left corner). With `slip > 0` the intended move is replaced, with that probability, by one of the four moves
-chosen uniformly (so the intended one can still happen by chance).
+top-left corner). With `slip > 0` the intended move is replaced, with that probability, by one
+of the four moves chosen uniformly (so the intended one can still happen by chance).
 
 The environment exposes its model (`model()`): P[s, a, s'], r[s, a] and the terminal mask, so
 dynamic programming can solve it exactly.
@@ -13,7 +13,7 @@ dynamic programming can solve it exactly.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -27,7 +27,7 @@ ARROWS = "←↓→↑"
 class GridWorld(gym.Env):
     """Deterministic (or slippery) grid world with a single rewarding terminal cell."""
 
-    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 8}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 8}
 
     def __init__(self, n_rows: int = 7, n_cols: int = 12, goal: tuple[int, int] = (3, 6),
                  start: tuple[int, int] = (0, 0), random_start: bool = False,
