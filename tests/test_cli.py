@@ -94,3 +94,11 @@ def test_plot_shades_several_seeds(capsys):
     code, _out, _ = run_cli(capsys, "plot", "s0", "s1", "s2", "--metric", "train/q_error_vs_dp",
                            "--out", "seeds.png")
     assert code == 0 and Path("seeds.png").is_file()
+
+
+def test_eval_records_videos(capsys):
+    pytest.importorskip("moviepy")
+    assert run_cli(capsys, "train", "q_iteration", "--run-dir", "v", "--quiet")[0] == 0
+    code, out, _ = run_cli(capsys, "eval", "v", "--episodes", "2", "--video", "clips")
+    assert code == 0 and "return 1.000" in out
+    assert len(list(Path("clips").glob("*.mp4"))) == 2

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+
 from tdrl import checkpoint
 from tdrl.config import from_dict, load_yaml
 from tdrl.envs import check_env_id, make_env
@@ -48,7 +50,7 @@ def resolve_config(algo: str, env: str | None = None, config: str | Path | None 
             raise UserError(f"preset '{preset_path}' is for '{saved_algo}', not '{algo}'; "
                             f"run `tdrl train {saved_algo} --config {preset_path}`")
         if notes is not None:
-            notes.append(f"using preset {preset_path}")
+            notes.append(f"using preset {_short(preset_path)}")
     values.update(overrides)
     if env_id is not None:
         values["env"] = env_id
@@ -131,6 +133,17 @@ def evaluate(path: str | Path, episodes: int | None = None, *, checkpoint_file: 
         env = module.make_eval_env(cfg, render_mode=render_mode, **kwargs)
     else:
         env = make_env(cfg.env, render_mode=render_mode, **kwargs)
-    result = evaluate_policy(env, policy, episodes, seed=cfg.seed if seed is None else seed,
-                             video_dir=Path(video_dir) if video_dir else None)
+    try:
+        result = evaluate_policy(env, policy, episodes, seed=cfg.seed if seed is None else seed,
+                                 video_dir=Path(video_dir) if video_dir else None)
+    except gym.error.DependencyNotInstalled as e:  # e.g. toy-text rendering needs pygame
+        raise UserError(f"rendering {cfg.env} needs a missing package: {e}") from e
     return {"algo": spec.name, "env": cfg.env, **result}
+
+
+def _short(path: Path) -> str:
+    """A path relative to the working directory when it lies below it."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)

@@ -75,9 +75,11 @@ def plot_learning_curves(run_dirs: list[Path], out: Path, metric: str | None = N
 def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
                            terminal: np.ndarray, out: Path, title: str) -> Path:
     """V* as a heat map with the greedy action drawn as an arrow in every non-terminal cell."""
-    v = values.reshape(shape)
+    v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
     fig, ax = plt.subplots(figsize=(1 + 0.7 * shape[1], 0.9 + 0.7 * shape[0]))
-    im = ax.imshow(v, cmap="viridis")
+    cmap = plt.get_cmap("viridis").copy()
+    cmap.set_bad("#444444")  # terminal cells: the episode has ended there, no value to show
+    im = ax.imshow(v, cmap=cmap)
     dx = {0: (-1, 0), 1: (0, 1), 2: (1, 0), 3: (0, -1)}  # image coords: y grows downwards
     for s in range(values.size):
         r, c = divmod(s, shape[1])

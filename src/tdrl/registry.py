@@ -83,7 +83,7 @@ def config_dirs() -> list[Path]:
 
     here = Path(__file__).resolve().parent
     dirs = [Path(p) for p in os.environ.get("TDRL_CONFIGS", "").split(os.pathsep) if p]
-    dirs += [here / "configs", here.parent.parent / "configs"]
+    dirs += [here.parent.parent / "configs", here / "configs"]  # a checkout's, then a wheel's
     seen, out = set(), []
     for d in dirs:
         if d.is_dir() and d.resolve() not in seen:
