@@ -166,3 +166,14 @@ def test_slippery_grid_rows_are_distributions():
     assert np.allclose(env.model().P.sum(axis=2), 1.0)
     Q, _ = q_iteration(env.model(), GAMMA)
     assert Q[env.index(0, 0)].max() < GAMMA**8  # slipping can only cost value
+
+
+def test_gridworld_passes_gymnasium_env_checker_and_is_registered():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("tdrl/GridWorld-v0", random_start=True, slip=0.1)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    again, _ = env.reset(seed=0)
+    assert obs == again  # seeded random starts repeat
+    assert env.spec.max_episode_steps == 200

@@ -77,8 +77,8 @@ def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[
     """V* as a heat map with the greedy action drawn as an arrow in every non-terminal cell."""
     v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
     fig, ax = plt.subplots(figsize=(1 + 0.7 * shape[1], 0.9 + 0.7 * shape[0]))
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("#444444")  # terminal cells: the episode has ended there, no value to show
+    # terminal cells in grey: the episode has ended there, there is no value to show
+    cmap = plt.get_cmap("viridis").with_extremes(bad="#444444")
     im = ax.imshow(v, cmap=cmap)
     dx = {0: (-1, 0), 1: (0, 1), 2: (1, 0), 3: (0, -1)}  # image coords: y grows downwards
     for s in range(values.size):
