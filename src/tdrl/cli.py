@@ -118,9 +118,13 @@ def cmd_eval(argv: list[str]) -> int:
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda")
     p.add_argument("--env-kwargs", type=_cli_converter("env_kwargs", dict), default={},
                    metavar="K=V,...", help="extra gymnasium.make kwargs, e.g. split=test")
+    p.add_argument("--split", help="object split for grasping envs (train | test | shapes); "
+                   "the same as --env-kwargs split=...")
     p.add_argument("--video", type=Path, metavar="DIR", help="record every episode as MP4 into DIR")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     ns = p.parse_args(argv)
+    if ns.split is not None:
+        ns.env_kwargs = {**ns.env_kwargs, "split": ns.split}
     result = evaluate(ns.path, ns.episodes, checkpoint_file=ns.checkpoint, seed=ns.seed,
                       video_dir=ns.video, device=ns.device, env_kwargs=ns.env_kwargs)
     if ns.json:
