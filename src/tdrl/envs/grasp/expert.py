@@ -37,8 +37,8 @@ class ExpertConfig:
     """How far the fingertips reach past the object's nearest surface, metres."""
     max_width: float = 0.07
     """Widest object slice accepted between the fingers (the Panda opens to 0.08 m)."""
-    table_clearance: float = 0.01
-    """Lowest height any gripper control point may have at the grasp, metres."""
+    table_clearance: float = 0.005
+    """Lowest height any part of the gripper may have at the grasp or pre-grasp, metres."""
     tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)
     """Approach tilts from straight down; every tilt > 0 is tried at `azimuths` azimuths."""
     azimuths: int = 8
@@ -94,15 +94,18 @@ def _approach_directions(tilts_deg: tuple[float, ...], azimuths: int) -> np.ndar
     return np.array(dirs)
 
 
-def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertConfig
-                      ) -> np.ndarray:
-    """Parallel-jaw grasp poses (G, 4, 4) for a surface cloud ``points`` (M, 3), all in one frame.
+def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertConfig,
+                      table_z: float = 0.0) -> np.ndarray:
+    """Parallel-jaw grasp poses (G, 4, 4) for a world-frame surface cloud ``points`` (M, 3).
 
     Per approach axis a: keep the slice of points within the finger depth of the nearest
     surface, find its principal axes in the plane ⟂ a, and close across either axis where the
-    slice fits between the fingers; the TCP goes `grasp_depth` past the surface (less for
-    flat objects) at the slice's centre. Each grasp also appears with the fingers swapped.
+    slice fits between the fingers. The TCP goes `grasp_depth` past the surface (less for flat
+    objects) at the slice's centre, backed off along a until the whole gripper clears the
+    table; grasps left shallower than 8 mm are dropped. Each grasp also appears with the
+    fingers swapped.
     """
+    hull = geo.gripper_hull_points()
     grasps = []
     for a in approaches:
         u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -122,9 +125,18 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
                 continue
             centre2d = close2d * (along.min() + along.max()) / 2 + side2d * np.mean(plane @ side2d)
             y_axis = close2d[0] * u + close2d[1] * v
+            rot = np.column_stack([np.cross(y_axis, a), y_axis, a])
+            tcp = centre2d[0] * u + centre2d[1] * v + (d_min + reach) * a
+            # Back off along the approach until the lowest gripper corner clears the table.
+            lowest = tcp[2] + (hull @ rot[2]).min()
+            shortfall = table_z + cfg.table_clearance - lowest
+            if shortfall > 0.0:
+                backoff = shortfall / max(-a[2], 1e-6)
+                if reach - backoff < 0.008:
+                    continue
+                tcp = tcp - backoff * a
             pose = np.eye(4)
-            pose[:3, :3] = np.column_stack([np.cross(y_axis, a), y_axis, a])
-            pose[:3, 3] = centre2d[0] * u + centre2d[1] * v + (d_min + reach) * a
+            pose[:3, :3], pose[:3, 3] = rot, tcp
             flipped = pose.copy()
             flipped[:3, :2] *= -1.0  # rotated π about the approach axis
             grasps += [pose, flipped]
@@ -194,9 +206,11 @@ class GraspExpert:
             fallback[:3, 3] = self.env.scene.object_centre()
             return fallback
         t_world_ee, t_world_obj = self.env.ee_pose(), self.env.object_pose()
-        cps = geo.gripper_control_points()
-        heights = np.einsum("gij,pj->gpi", grasps[:, :3, :3], cps)[..., 2] + grasps[:, None, 2, 3]
+        hull = geo.gripper_hull_points()
+        hull = np.concatenate([hull, hull - [0.0, 0.0, self.config.standoff]])  # and pre-grasp
+        heights = np.einsum("gj,pj->gp", grasps[:, 2, :3], hull) + grasps[:, None, 2, 3]
         clear = heights.min(axis=1) > self.config.table_clearance
+        cps = geo.gripper_control_points()
         ee_cps = geo.transform_points(t_world_ee, cps)
         grasp_cps = np.einsum("gij,pj->gpi", grasps[:, :3, :3], cps) + grasps[:, None, :3, 3]
         dist = np.abs(grasp_cps - ee_cps).sum(axis=2).mean(axis=1)

@@ -43,6 +43,22 @@ def gripper_control_points() -> np.ndarray:
     )
 
 
+def gripper_hull_points() -> np.ndarray:
+    """Corners (24, 3) of boxes bounding the open gripper's collision meshes, in the EE frame.
+
+    The hand spans x ±0.032, y ±0.104 and 0.039–0.131 m behind the TCP; each finger x ±0.0105,
+    |y| 0.04–0.066, from 0.047 m behind to 0.007 m beyond the TCP. Planners use them to keep the
+    whole gripper, not just the control points, above the table.
+    """
+    def corners(xs: tuple[float, ...], ys: tuple[float, ...], zs: tuple[float, ...]
+                ) -> list[list[float]]:
+        return [[x, y, z] for x in xs for y in ys for z in zs]
+
+    hand = corners((-0.032, 0.032), (-0.104, 0.104), (-0.131, -0.039))
+    fingers = corners((-0.0105, 0.0105), (-0.066, -0.04, 0.04, 0.066), (-0.047, 0.007))
+    return np.array(hand + fingers)
+
+
 def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit quaternion ``(x, y, z, w)``."""
     x, y, z, w = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
