@@ -43,6 +43,8 @@ class ExpertConfig:
     """Approach tilts from straight down; every tilt > 0 is tried at `azimuths` azimuths."""
     azimuths: int = 8
     """Number of approach azimuths per non-zero tilt."""
+    max_close_tilt_deg: float = 20.0
+    """Largest angle between the fingers' closing axis and the horizontal plane."""
     corridor_radius: float = 0.015
     """Lateral distance from the approach axis within which the EE heads into the grasp."""
     corridor_angle_deg: float = 10.0
@@ -99,11 +101,11 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
     """Parallel-jaw grasp poses (G, 4, 4) for a world-frame surface cloud ``points`` (M, 3).
 
     Per approach axis a: keep the slice of points within the finger depth of the nearest
-    surface, find its principal axes in the plane ⟂ a, and close across either axis where the
-    slice fits between the fingers. The TCP goes `grasp_depth` past the surface (less for flat
-    objects) at the slice's centre, backed off along a until the whole gripper clears the
-    table; grasps left shallower than 8 mm are dropped. Each grasp also appears with the
-    fingers swapped.
+    surface and close across its narrowest near-horizontal direction in the plane ⟂ a (or the
+    perpendicular one) where the object fits between the fingers. The TCP goes `grasp_depth`
+    past the surface (less for flat objects) at the slice's centre, backed off along a until
+    the whole gripper clears the table; grasps left shallower than 8 mm are dropped. Each grasp
+    also appears with the fingers swapped.
     """
     hull = geo.gripper_hull_points()
     grasps = []
@@ -114,16 +116,33 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
         depth = points @ a
         d_min = depth.min()
         reach = min(cfg.grasp_depth, 0.7 * (depth.max() - d_min))
-        plane = points[depth <= d_min + reach] @ np.stack([u, v], axis=1)  # (S, 2)
+        in_plane = points @ np.stack([u, v], axis=1)  # (M, 2)
+        plane = in_plane[depth <= d_min + reach]  # the slice the fingers can wrap
         if len(plane) < 5:
             continue
-        _, axes = np.linalg.eigh(np.cov(plane.T))  # columns: minor, major principal axis
-        for k in range(2):
-            close2d, side2d = axes[:, k], axes[:, 1 - k]
+        # Close across the slice's narrowest direction (a min-width search, unlike PCA, is
+        # not fooled by square slices), or across the perpendicular one; only directions near
+        # horizontal, as pads squeezing a resting object up-and-down slip out when lifting.
+        angles = np.linspace(0.0, np.pi, 36, endpoint=False)
+        dirs2d = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        max_rise = np.sin(np.deg2rad(cfg.max_close_tilt_deg))
+        level = np.abs(dirs2d @ np.array([u[2], v[2]])) <= max_rise
+        widths = np.where(level, np.ptp(plane @ dirs2d.T, axis=0), np.inf)
+        best = int(np.argmin(widths))
+        candidates = [dirs2d[best]]
+        if level[(best + 18) % 36]:
+            candidates.append(dirs2d[(best + 18) % 36])
+        for close2d in candidates:
+            side2d = np.array([-close2d[1], close2d[0]])
             along = plane @ close2d
             if np.ptp(along) > cfg.max_width:
                 continue
             centre2d = close2d * (along.min() + along.max()) / 2 + side2d * np.mean(plane @ side2d)
+            # The strip swept by the finger pads must hold the object all the way down, or the
+            # fingers would pinch a mere corner of something too wide to grasp.
+            strip = np.abs((in_plane - centre2d) @ side2d) < 0.015
+            if np.ptp(in_plane[strip] @ close2d) > cfg.max_width:
+                continue
             y_axis = close2d[0] * u + close2d[1] * v
             rot = np.column_stack([np.cross(y_axis, a), y_axis, a])
             tcp = centre2d[0] * u + centre2d[1] * v + (d_min + reach) * a
