@@ -11,6 +11,7 @@ rises more than 8 cm. See docs/grasping.md for the full task description and mea
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import tempfile
 from dataclasses import dataclass
@@ -19,7 +20,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
-from pybullet_utils.bullet_client import BulletClient
 
 from tdrl.envs.grasp import geometry as geo
 from tdrl.envs.grasp.objects import SPLITS, data_path, object_split
@@ -95,6 +95,26 @@ _T_EE_CAMERA[:3, :3] = geo.frame_from_z_axis(-np.array([-0.05, 0.0, 0.30]), np.a
 _T_EE_CAMERA[:3, 3] = (0.05, 0.0, -0.10)
 
 
+class BulletClient:
+    """PyBullet bound to one private DIRECT physics server.
+
+    Like `pybullet_utils.bullet_client.BulletClient`, which however prints ``argv[0]=`` on
+    stdout when it connects and would corrupt ``tdrl grasp expert --json``.
+    """
+
+    def __init__(self) -> None:
+        self.client_id = pb.connect(pb.DIRECT)
+
+    def __getattr__(self, name: str) -> Any:
+        attribute = getattr(pb, name)
+        if callable(attribute):
+            return functools.partial(attribute, physicsClientId=self.client_id)
+        return attribute
+
+    def disconnect(self) -> None:
+        pb.disconnect(physicsClientId=self.client_id)
+
+
 def _panda_urdf_with_collision_visuals(data: str) -> str:
     """Write (once) a copy of the Panda URDF whose visuals are its collision meshes.
 
@@ -134,7 +154,7 @@ class PandaKinematics:
     """
 
     def __init__(self, panda_urdf: str) -> None:
-        self.bullet = BulletClient(connection_mode=pb.DIRECT)
+        self.bullet = BulletClient()
         self.robot = self.bullet.loadURDF(panda_urdf, useFixedBase=True)
 
     def fk(self, arm: tuple[float, ...]) -> np.ndarray:
@@ -178,7 +198,7 @@ class PandaScene:
     def __init__(self, split: str, camera_size: int, camera_fov: float, substeps: int) -> None:
         self.objects = object_split(split)
         self.substeps = substeps
-        self.bullet = BulletClient(connection_mode=pb.DIRECT)
+        self.bullet = BulletClient()
         self._data = data_path()
         self._panda_urdf = _panda_urdf_with_collision_visuals(self._data)
         self.kinematics = PandaKinematics(self._panda_urdf)
