@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as pb
 
 from tdrl.envs.grasp import geometry as geo
-from tdrl.envs.grasp.objects import SPLITS, data_path, object_split
+from tdrl.envs.grasp.objects import SPLITS, ObjectSpec, data_path, object_split
 
 
 @dataclass(frozen=True)
@@ -224,7 +224,7 @@ class PandaScene:
             spec = self.objects[int(rng.integers(len(self.objects)))]
             scale = float(rng.uniform(*spec.scale))
             for _ in range(3):
-                if self._place_object(spec.urdf, scale, rng) and self._place_robot(
+                if self._place_object(spec, scale, rng) and self._place_robot(
                         rng, start_distance, cone, jitter):
                     self.object_name, self.object_scale = spec.name, scale
                     return
@@ -246,7 +246,7 @@ class PandaScene:
         self._slab = b.createCollisionShape(pb.GEOM_BOX, halfExtents=(0.008, 0.025, 0.005))
         self.object = -1
 
-    def _place_object(self, urdf: str, scale: float, rng: np.random.Generator) -> bool:
+    def _place_object(self, spec: ObjectSpec, scale: float, rng: np.random.Generator) -> bool:
         """Drop the object with random yaw and position; False if it did not settle upright."""
         b = self.bullet
         if self.object >= 0:
@@ -255,8 +255,10 @@ class PandaScene:
         self._hold(_HOME)
         (x_lo, x_hi), (y_lo, y_hi) = _OBJECT_REGION
         xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(y_lo, y_hi)])
-        quat = b.getQuaternionFromEuler((0.0, 0.0, rng.uniform(-np.pi, np.pi)))
-        self.object = b.loadURDF(os.path.join(self._data, urdf), (xy[0], xy[1], 0.5), quat,
+        upright = geo.quat_to_matrix(b.getQuaternionFromEuler(spec.upright_rpy))
+        yaw = geo.rotvec_to_matrix(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
+        quat = geo.matrix_to_quat(yaw @ upright)
+        self.object = b.loadURDF(os.path.join(self._data, spec.urdf), (xy[0], xy[1], 0.5), quat,
                                  globalScaling=scale)
         lo, _ = b.getAABB(self.object)
         b.resetBasePositionAndOrientation(self.object, (xy[0], xy[1], 0.5 - lo[2] + 0.002), quat)
@@ -270,7 +272,8 @@ class PandaScene:
         else:
             return False  # still rocking: unstable
         pose = self.object_pose()
-        tilted = pose[2, 2] < np.cos(np.deg2rad(50.0))  # object's up axis vs. world up
+        up = pose[:3, :3] @ upright.T @ (0.0, 0.0, 1.0)  # the object's own up axis, in the world
+        tilted = up[2] < np.cos(np.deg2rad(50.0))
         rolled = np.linalg.norm(pose[:2, 3] - xy) > 0.05
         self.rest_height = float(pose[2, 3])
         return not (tilted or rolled)

@@ -43,7 +43,7 @@ class ExpertConfig:
     """Approach tilts from straight down; every tilt > 0 is tried at `azimuths` azimuths."""
     azimuths: int = 8
     """Number of approach azimuths per non-zero tilt."""
-    max_close_tilt_deg: float = 20.0
+    max_close_tilt_deg: float = 8.0
     """Largest angle between the fingers' closing axis and the horizontal plane."""
     corridor_radius: float = 0.015
     """Lateral distance from the approach axis within which the EE heads into the grasp."""

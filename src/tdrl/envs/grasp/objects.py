@@ -31,13 +31,15 @@ class ObjectSpec:
     """Path relative to `pybullet_data.getDataPath()`."""
     scale: tuple[float, float]
     """Range of the uniform `globalScaling` drawn at each reset."""
+    upright_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Roll, pitch, yaw (rad) that stand the mesh upright; the random yaw is applied after."""
 
 
 # Scales chosen from each object's bounding box so its narrowest horizontal side is ≤ 6 cm.
 _SHAPES = (
     ObjectSpec("cube", "cube_small.urdf", (0.9, 1.1)),  # 5 cm cube
     ObjectSpec("sphere", "sphere_small.urdf", (0.8, 0.9)),  # 6 cm ball
-    ObjectSpec("duck", "duck_vhacd.urdf", (0.6, 0.7)),  # 9×8.5×6.6 cm
+    ObjectSpec("duck", "duck_vhacd.urdf", (0.6, 0.7), (1.5707963, 0.0, 0.0)),  # y-up mesh
     ObjectSpec("teddy", "teddy_vhacd.urdf", (0.6, 0.7)),  # 8.4×10×7 cm
     ObjectSpec("lego", "lego/lego.urdf", (1.4, 1.6)),  # 3.4×3.4×2.5 cm
     ObjectSpec("jenga", "jenga/jenga.urdf", (0.9, 1.0)),  # 15×5×3 cm, lying flat
