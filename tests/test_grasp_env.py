@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from collections.abc import Iterator
 
 import numpy as np
@@ -171,3 +174,12 @@ def test_splits_are_disjoint_and_sized() -> None:
                 assert not names[a] & names[b] and not urdfs[a] & urdfs[b]
     with pytest.raises(ValueError, match="split"):
         GraspConfig(split="val")
+
+
+def test_package_and_cli_import_without_pybullet() -> None:
+    # `tdrl` must stay importable (and fast) where pybullet is absent: only env/expert load it.
+    code = ("import sys; import tdrl.envs.grasp, tdrl.envs.grasp.cli, tdrl.envs.grasp.geometry, "
+            "tdrl.envs.grasp.objects; print('pybullet' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert out.stdout.strip() == "False"

@@ -156,6 +156,7 @@ class PandaKinematics:
     def __init__(self, panda_urdf: str) -> None:
         self.bullet = BulletClient()
         self.robot = self.bullet.loadURDF(panda_urdf, useFixedBase=True)
+        self.lower, self.upper = _LOWER, _UPPER
 
     def fk(self, arm: tuple[float, ...]) -> np.ndarray:
         """T_world_ee (4, 4) of arm joint positions (7,), base at the world origin."""

@@ -35,9 +35,11 @@ class ExpertConfig:
     """Pre-grasp distance behind the grasp along the approach axis, metres."""
     grasp_depth: float = 0.03
     """How far the fingertips reach past the object's nearest surface, metres."""
+    min_depth: float = 0.006
+    """Shallowest finger depth past the nearest surface worth trying (flat objects), metres."""
     max_width: float = 0.07
     """Widest object slice accepted between the fingers (the Panda opens to 0.08 m)."""
-    table_clearance: float = 0.005
+    table_clearance: float = 0.003
     """Lowest height any part of the gripper may have at the grasp or pre-grasp, metres."""
     tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)
     """Approach tilts from straight down; every tilt > 0 is tried at `azimuths` azimuths."""
@@ -104,8 +106,8 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
     surface and close across its narrowest near-horizontal direction in the plane ⟂ a (or the
     perpendicular one) where the object fits between the fingers. The TCP goes `grasp_depth`
     past the surface (less for flat objects) at the slice's centre, backed off along a until
-    the whole gripper clears the table; grasps left shallower than 8 mm are dropped. Each grasp
-    also appears with the fingers swapped.
+    the whole gripper clears the table; grasps left shallower than `min_depth` are dropped.
+    Each grasp also appears with the fingers swapped.
     """
     hull = geo.gripper_hull_points()
     grasps = []
@@ -151,7 +153,7 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
             shortfall = table_z + cfg.table_clearance - lowest
             if shortfall > 0.0:
                 backoff = shortfall / max(-a[2], 1e-6)
-                if reach - backoff < 0.008:
+                if reach - backoff < cfg.min_depth:
                     continue
                 tcp = tcp - backoff * a
             pose = np.eye(4)
@@ -160,6 +162,9 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
             flipped[:3, :2] *= -1.0  # rotated π about the approach axis
             grasps += [pose, flipped]
     return np.array(grasps).reshape(-1, 4, 4)
+
+
+_JOINT_MARGIN = 0.1  # rad
 
 
 class GraspExpert:
@@ -171,7 +176,7 @@ class GraspExpert:
         self._approaches = _approach_directions(self.config.tilts_deg, self.config.azimuths)
         self._episode = -1
         self._grasps_obj = np.zeros((0, 4, 4))  # candidate grasps in the object frame
-        self._reach: dict[int, tuple[np.ndarray, bool]] = {}  # index -> (object pose, ok)
+        self._unreachable: dict[int, np.ndarray] = {}  # grasp index -> object pose when checked
         self._pre = np.eye(4)
         self._pre[2, 3] = -self.config.standoff
 
@@ -190,25 +195,34 @@ class GraspExpert:
         points = np.array([h[3] for h in hits if h[0] == scene.object]).reshape(-1, 3)
         grasps_world = synthesise_grasps(points, self._approaches, self.config)
         self._grasps_obj = geo.invert(t_world_obj) @ grasps_world
-        self._reach = {}
+        self._unreachable = {}
         self._episode = self.env.episode
 
     def _reachable(self, index: int, grasp: np.ndarray, t_world_obj: np.ndarray) -> bool:
-        """IK check of the grasp and its pre-grasp, cached until the object moves."""
-        cached = self._reach.get(index)
+        """IK check of the pre-grasp, then the grasp, seeded from the arm's current joints.
+
+        The env's own IK starts from the current joints too, so this predicts whether the arm
+        will get there; a wrist at a joint limit can make a grasp reachable from the start
+        configuration yet not from where the arm is now. Failures are cached until the object
+        moves (> 1 cm or 10°); successes are re-checked on every call (≈ 1 ms).
+        """
+        cached = self._unreachable.get(index)
         if cached is not None:
-            old_pose, ok = cached
-            moved = np.linalg.norm(old_pose[:3, 3] - t_world_obj[:3, 3]) > 0.01 or (
-                geo.rotation_angle(old_pose[:3, :3].T @ t_world_obj[:3, :3]) > np.deg2rad(10))
+            moved = np.linalg.norm(cached[:3, 3] - t_world_obj[:3, 3]) > 0.01 or (
+                geo.rotation_angle(cached[:3, :3].T @ t_world_obj[:3, :3]) > np.deg2rad(10))
             if not moved:
-                return ok
+                return False
         kin, seed = self.env.scene.kinematics, self.env.scene.arm_positions()
-        ok = True
         for pose in (grasp @ self._pre, grasp):
             seed, pos_err, rot_err = kin.solve(pose, seed, passes=5)
-            ok = ok and pos_err < 5e-3 and rot_err < np.deg2rad(3.0)
-        self._reach[index] = (t_world_obj, ok)
-        return ok
+            # A joint near its limit leaves no room to correct tracking errors on the way.
+            cramped = np.any(np.minimum(np.subtract(seed, kin.lower), np.subtract(kin.upper, seed))
+                             < _JOINT_MARGIN)
+            if pos_err > 5e-3 or rot_err > np.deg2rad(3.0) or cramped:
+                self._unreachable[index] = t_world_obj
+                return False
+        self._unreachable.pop(index, None)
+        return True
 
     def grasp_set(self) -> np.ndarray:
         """All candidate grasps (G, 4, 4) in the world frame at the object's current pose."""
@@ -264,7 +278,8 @@ class GraspExpert:
 
 
 def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0,
-                        noise: float | DartNoise = 0.0, **env_kwargs: Any) -> dict[str, Any]:
+                        noise: float | DartNoise = 0.0, expert: ExpertConfig | None = None,
+                        **env_kwargs: Any) -> dict[str, Any]:
     """Roll out the expert; episode i uses ``reset(seed=seed + i)``.
 
     Returns ``episodes``, ``success_rate``, ``successes`` (per episode), ``mean_steps``,
@@ -273,7 +288,7 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
     """
     dart = noise if isinstance(noise, DartNoise) else DartNoise(sigma=float(noise))
     env = PandaGraspEnv(split=split, **env_kwargs)
-    expert = GraspExpert(env)
+    planner = GraspExpert(env, expert)
     rng = np.random.default_rng(seed)
     successes, steps, expert_time = [], 0, 0.0
     start = time.perf_counter()
@@ -283,7 +298,7 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
             done, info = False, {}
             while not done:
                 tick = time.perf_counter()
-                label = expert.action()
+                label = planner.action()
                 expert_time += time.perf_counter() - tick
                 _, _, terminated, truncated, info = env.step(dart.perturb(label, rng))
                 steps += 1
