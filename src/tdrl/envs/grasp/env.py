@@ -108,7 +108,8 @@ class BulletClient:
     def __getattr__(self, name: str) -> Any:
         attribute = getattr(pb, name)
         if callable(attribute):
-            return functools.partial(attribute, physicsClientId=self.client_id)
+            attribute = functools.partial(attribute, physicsClientId=self.client_id)
+            setattr(self, name, attribute)  # bind once; later look-ups skip __getattr__
         return attribute
 
     def disconnect(self) -> None:
@@ -160,8 +161,7 @@ class PandaKinematics:
 
     def fk(self, arm: tuple[float, ...]) -> np.ndarray:
         """T_world_ee (4, 4) of arm joint positions (7,), base at the world origin."""
-        for j, q in zip(_ARM, arm, strict=True):
-            self.bullet.resetJointState(self.robot, j, q)
+        self.bullet.resetJointStatesMultiDof(self.robot, _ARM, [[float(q)] for q in arm])
         state = self.bullet.getLinkState(self.robot, _EE_LINK, computeForwardKinematics=True)
         return geo.pose_to_matrix(np.array(state[4]), np.array(state[5]))
 

@@ -41,7 +41,7 @@ class ExpertConfig:
     """Widest object slice accepted between the fingers (the Panda opens to 0.08 m)."""
     table_clearance: float = 0.003
     """Lowest height any part of the gripper may have at the grasp or pre-grasp, metres."""
-    tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)
+    tilts_deg: tuple[float, ...] = (0.0, 20.0, 35.0)
     """Approach tilts from straight down; every tilt > 0 is tried at `azimuths` azimuths."""
     azimuths: int = 8
     """Number of approach azimuths per non-zero tilt."""
@@ -165,6 +165,7 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
 
 
 _JOINT_MARGIN = 0.1  # rad
+_STICKY = 1.25  # keep the current grasp unless another is this many times nearer
 
 
 class GraspExpert:
@@ -177,6 +178,9 @@ class GraspExpert:
         self._episode = -1
         self._grasps_obj = np.zeros((0, 4, 4))  # candidate grasps in the object frame
         self._unreachable: dict[int, np.ndarray] = {}  # grasp index -> object pose when checked
+        self._solutions: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}  # IK
+        self._current: int | None = None  # index of the grasp being executed
+        self._pre_joints: tuple[float, ...] | None = None  # IK of its pre-grasp
         self._pre = np.eye(4)
         self._pre[2, 3] = -self.config.standoff
 
@@ -195,34 +199,43 @@ class GraspExpert:
         points = np.array([h[3] for h in hits if h[0] == scene.object]).reshape(-1, 3)
         grasps_world = synthesise_grasps(points, self._approaches, self.config)
         self._grasps_obj = geo.invert(t_world_obj) @ grasps_world
-        self._unreachable = {}
+        self._unreachable, self._solutions = {}, {}
+        self._current = None
         self._episode = self.env.episode
 
-    def _reachable(self, index: int, grasp: np.ndarray, t_world_obj: np.ndarray) -> bool:
-        """IK check of the pre-grasp, then the grasp, seeded from the arm's current joints.
+    def _feasible(self, index: int, grasp: np.ndarray, t_world_obj: np.ndarray
+                  ) -> tuple[float, ...] | None:
+        """Joints of the pre-grasp if IK reaches it and then the grasp, else None.
 
-        The env's own IK starts from the current joints too, so this predicts whether the arm
-        will get there; a wrist at a joint limit can make a grasp reachable from the start
-        configuration yet not from where the arm is now. Failures are cached until the object
-        moves (> 1 cm or 10°); successes are re-checked on every call (≈ 1 ms).
+        The first IK of a grasp is seeded from the arm's current joints (the nearest branch),
+        later ones from its previous solution, which is exact until the object moves: a
+        re-check then costs two forward-kinematics calls. Every joint must stay 0.1 rad inside
+        its limits, leaving the wrist room to correct tracking errors. Failures are cached
+        until the object moves (> 1 cm or 10°).
         """
         cached = self._unreachable.get(index)
         if cached is not None:
             moved = np.linalg.norm(cached[:3, 3] - t_world_obj[:3, 3]) > 0.01 or (
                 geo.rotation_angle(cached[:3, :3].T @ t_world_obj[:3, :3]) > np.deg2rad(10))
             if not moved:
-                return False
-        kin, seed = self.env.scene.kinematics, self.env.scene.arm_positions()
-        for pose in (grasp @ self._pre, grasp):
-            seed, pos_err, rot_err = kin.solve(pose, seed, passes=5)
-            # A joint near its limit leaves no room to correct tracking errors on the way.
-            cramped = np.any(np.minimum(np.subtract(seed, kin.lower), np.subtract(kin.upper, seed))
-                             < _JOINT_MARGIN)
-            if pos_err > 5e-3 or rot_err > np.deg2rad(3.0) or cramped:
+                return None
+        kin = self.env.scene.kinematics
+        seeds = self._solutions.get(index)
+        seed = seeds[0] if seeds else self.env.scene.arm_positions()
+        solutions = []
+        for k, pose in enumerate((grasp @ self._pre, grasp)):
+            if seeds:
+                seed = seeds[k]
+            seed, pos_err, rot_err = kin.solve(pose, seed, passes=5, tol=(2e-3, np.deg2rad(1)))
+            room = np.minimum(np.subtract(seed, kin.lower), np.subtract(kin.upper, seed))
+            if pos_err > 5e-3 or rot_err > np.deg2rad(3.0) or np.any(room < _JOINT_MARGIN):
                 self._unreachable[index] = t_world_obj
-                return False
+                self._solutions.pop(index, None)
+                return None
+            solutions.append(seed)
         self._unreachable.pop(index, None)
-        return True
+        self._solutions[index] = (solutions[0], solutions[1])
+        return solutions[0]
 
     def grasp_set(self) -> np.ndarray:
         """All candidate grasps (G, 4, 4) in the world frame at the object's current pose."""
@@ -231,8 +244,14 @@ class GraspExpert:
         return self.env.object_pose() @ self._grasps_obj
 
     def chosen_grasp(self) -> np.ndarray:
-        """T_world_grasp: nearest (control-point distance) feasible grasp of the goal set."""
+        """T_world_grasp: the feasible grasp of the goal set nearest to the EE.
+
+        Nearest by control-point distance, with hysteresis: the grasp being executed is kept
+        unless another becomes 1.25× nearer or it turns infeasible, so two almost equally near
+        grasps cannot make the arm dither between them.
+        """
         grasps = self.grasp_set()
+        self._pre_joints = None
         if len(grasps) == 0:  # nothing fits: aim straight down at the object's centre
             fallback = np.eye(4)
             fallback[:3, :3] = geo.frame_from_z_axis(np.array([0, 0, -1.0]), np.array([0, 1.0, 0]))
@@ -242,39 +261,70 @@ class GraspExpert:
         hull = geo.gripper_hull_points()
         hull = np.concatenate([hull, hull - [0.0, 0.0, self.config.standoff]])  # and pre-grasp
         heights = np.einsum("gj,pj->gp", grasps[:, 2, :3], hull) + grasps[:, None, 2, 3]
-        clear = heights.min(axis=1) > self.config.table_clearance
+        clear = heights.min(axis=1) > self.config.table_clearance - 1e-3
         cps = geo.gripper_control_points()
         ee_cps = geo.transform_points(t_world_ee, cps)
         grasp_cps = np.einsum("gij,pj->gpi", grasps[:, :3, :3], cps) + grasps[:, None, :3, 3]
         dist = np.abs(grasp_cps - ee_cps).sum(axis=2).mean(axis=1)
-        for index in np.argsort(np.where(clear, dist, dist + 1e3)):
-            if self._reachable(int(index), grasps[index], t_world_obj):
+        order = [int(i) for i in np.argsort(np.where(clear, dist, dist + 1e3))]
+        if self._current is not None and self._current < len(grasps):
+            # Try the current grasp first unless a clear rival is much nearer.
+            rivals = [i for i in order if i != self._current]
+            if not rivals or _STICKY * dist[rivals[0]] >= dist[self._current]:
+                order = [self._current, *rivals]
+        for index in order:
+            joints = self._feasible(index, grasps[index], t_world_obj)
+            if joints is not None:
+                self._current, self._pre_joints = index, joints
                 return grasps[index]
-        return grasps[int(np.argmin(dist))]
+        self._current = None
+        return grasps[order[0]]
 
     # ----- labels -----
     def goal_pose(self) -> np.ndarray:
         """g*_t = T_ee⁻¹ T_grasp (4, 4): the chosen grasp relative to the current EE."""
         return geo.invert(self.env.ee_pose()) @ self.chosen_grasp()
 
-    def target_pose(self, goal: np.ndarray | None = None) -> np.ndarray:
-        """T_ee⁻¹ T_target (4, 4): where the expert heads now, the pre-grasp or the grasp."""
-        goal = self.goal_pose() if goal is None else goal
+    def _in_corridor(self, goal: np.ndarray) -> bool:
+        """Is the EE on the approach axis behind the grasp, oriented like it?"""
         ee_in_grasp = geo.invert(goal)  # the EE seen from the grasp frame
         lateral = float(np.linalg.norm(ee_in_grasp[:2, 3]))
         along = float(ee_in_grasp[2, 3])
-        angle = geo.rotation_angle(goal[:3, :3])
         cfg = self.config
-        in_corridor = (lateral < cfg.corridor_radius and angle < np.deg2rad(cfg.corridor_angle_deg)
-                       and -cfg.standoff - 0.03 < along < 0.01)
-        return goal if in_corridor else goal @ self._pre
+        return (lateral < cfg.corridor_radius
+                and geo.rotation_angle(goal[:3, :3]) < np.deg2rad(cfg.corridor_angle_deg)
+                and -cfg.standoff - 0.03 < along < 0.01)
+
+    def target_pose(self, goal: np.ndarray | None = None) -> np.ndarray:
+        """T_ee⁻¹ T_target (4, 4): where the expert heads now, the pre-grasp or the grasp."""
+        goal = self.goal_pose() if goal is None else goal
+        return goal if self._in_corridor(goal) else goal @ self._pre
 
     def action(self) -> np.ndarray:
-        """a*_t (6,) float32 in [-1, 1]: the env action moving straight at the current target."""
+        """a*_t (6,) float32 in [-1, 1].
+
+        Towards the pre-grasp the expert interpolates in *joint* space (the pose after the
+        step is the forward kinematics of a fraction of the way to the pre-grasp's IK
+        solution), which never runs the arm into a joint limit or singularity as a Cartesian
+        line can; inside the approach corridor it moves in a straight line into the grasp.
+        """
         env = self.env
-        delta = self.target_pose()
-        act = geo.delta_to_action(delta, env.config.max_translation, env.max_rotation)
-        return act.astype(np.float32)
+        max_t, max_r = env.config.max_translation, env.max_rotation
+        goal = self.goal_pose()
+        if self._in_corridor(goal) or self._pre_joints is None:
+            return geo.delta_to_action(self.target_pose(goal), max_t, max_r).astype(np.float32)
+        kin = env.scene.kinematics
+        t_ee_world = geo.invert(env.ee_pose())
+        q_now = np.array(env.scene.arm_positions())
+        dq = np.array(self._pre_joints) - q_now
+        fraction = 1.0
+        for _ in range(4):  # shrink the joint step until its Cartesian delta fits the bounds
+            delta = t_ee_world @ kin.fk(tuple(q_now + fraction * dq))
+            peak = float(np.max(np.abs(geo.delta_to_raw_action(delta, max_t, max_r))))
+            if peak <= 1.0:
+                break
+            fraction /= peak
+        return geo.delta_to_action(delta, max_t, max_r).astype(np.float32)
 
 
 def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0,

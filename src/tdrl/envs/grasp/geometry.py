@@ -162,14 +162,20 @@ def delta_matrix(translation: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
     return mat
 
 
+def delta_to_raw_action(delta: np.ndarray, max_translation: float, max_rotation: float
+                        ) -> np.ndarray:
+    """The unbounded action (6,) whose scaling gives exactly the delta pose ``delta``."""
+    return np.concatenate([delta[:3, 3] / max_translation,
+                           matrix_to_rotvec(delta[:3, :3]) / max_rotation])
+
+
 def delta_to_action(delta: np.ndarray, max_translation: float, max_rotation: float) -> np.ndarray:
     """Normalised action (6,) in [-1, 1] that best realises the EE-frame delta pose ``delta``.
 
     Translation and rotation are scaled down *together* when any component exceeds its bound,
     so a clipped action still points along the straight line (and geodesic) to the target.
     """
-    raw = np.concatenate([delta[:3, 3] / max_translation, matrix_to_rotvec(delta[:3, :3])
-                          / max_rotation])
+    raw = delta_to_raw_action(delta, max_translation, max_rotation)
     peak = float(np.max(np.abs(raw)))
     return raw / peak if peak > 1.0 else raw
 
