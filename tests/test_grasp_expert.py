@@ -136,3 +136,9 @@ def test_cli_user_errors(argv: list[str], word: str, capsys: pytest.CaptureFixtu
     assert captured.out == ""
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and word in err[0]
+
+
+def test_cli_bench_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--episodes", "1", "--num-points", "32", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert 1 <= result["steps"] <= 25 and result["steps_per_cpu_s"] > 0

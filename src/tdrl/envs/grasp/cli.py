@@ -2,6 +2,8 @@
 
 ``tdrl grasp expert --episodes N --split train|test|shapes [--seed S] [--noise σ] [--json]``
 rolls out the privileged expert and reports its success rate and speed.
+``tdrl grasp bench --episodes N [--num-points P] [--json]`` times the env alone (random
+actions drifting towards the object), separating step, reset and CPU time.
 """
 
 from __future__ import annotations
@@ -9,6 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
+from typing import Any
+
+import numpy as np
 
 from tdrl.envs.grasp.objects import SPLITS
 
@@ -25,7 +31,43 @@ def _parser() -> argparse.ArgumentParser:
                         help="DART noise: std of Gaussian noise on executed actions")
     expert.add_argument("--num-points", type=int, default=1024, help="points per observation")
     expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    bench = sub.add_parser("bench", help="time env steps and resets under random actions")
+    bench.add_argument("--episodes", type=int, default=20, help="episodes to run (≥ 1)")
+    bench.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
+    bench.add_argument("--num-points", type=int, default=1024, help="points per observation")
+    bench.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return parser
+
+
+def benchmark_env(episodes: int, split: str = "train", num_points: int = 1024, seed: int = 0
+                  ) -> dict[str, Any]:
+    """Time `PandaGraspEnv` under random actions whose z (approach) component is ≥ 0, so
+    episodes get near the object and render it large, the camera's costly case."""
+    from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
+
+    env = PandaGraspEnv(split=split, num_points=num_points)
+    rng = np.random.default_rng(seed)
+    step_wall = step_cpu = reset_wall = 0.0
+    steps = 0
+    for i in range(episodes):
+        tick = time.perf_counter()
+        env.reset(seed=seed + i)
+        reset_wall += time.perf_counter() - tick
+        done = False
+        while not done:
+            action = rng.uniform(-1.0, 1.0, 6).astype(np.float32)
+            action[2] = abs(action[2])
+            tick, cpu_tick = time.perf_counter(), time.process_time()
+            _, _, terminated, truncated, _ = env.step(action)
+            step_wall += time.perf_counter() - tick
+            step_cpu += time.process_time() - cpu_tick
+            steps += 1
+            done = terminated or truncated
+    env.close()
+    return {"split": split, "episodes": episodes, "num_points": num_points, "steps": steps,
+            "step_ms": 1e3 * step_wall / steps, "steps_per_s": steps / step_wall,
+            "steps_per_cpu_s": steps / step_cpu, "reset_ms": 1e3 * reset_wall / episodes,
+            "steps_per_s_with_resets": steps / (step_wall + reset_wall)}
 
 
 def _user_error(message: str) -> int:
@@ -43,10 +85,17 @@ def main(argv: list[str] | None = None) -> int:
         return _user_error(f"unknown --split {args.split!r}; use one of {', '.join(SPLITS)}")
     if args.episodes < 1:
         return _user_error(f"--episodes must be at least 1, got {args.episodes}")
-    if args.noise < 0.0:
-        return _user_error(f"--noise must be ≥ 0 (a standard deviation), got {args.noise}")
     if args.num_points < 1:
         return _user_error(f"--num-points must be at least 1, got {args.num_points}")
+    if args.command == "bench":
+        result = benchmark_env(args.episodes, args.split, args.num_points)
+        print(json.dumps(result) if args.json else
+              f"env on {args.split}: {result['steps_per_s']:.0f} steps/s "
+              f"({result['steps_per_cpu_s']:.0f} per CPU-second), reset {result['reset_ms']:.0f} "
+              f"ms, {result['steps_per_s_with_resets']:.0f} steps/s with resets")
+        return 0
+    if args.noise < 0.0:
+        return _user_error(f"--noise must be ≥ 0 (a standard deviation), got {args.noise}")
 
     from tdrl.envs.grasp.expert import run_expert_episodes  # imports pybullet: only when used
 
@@ -57,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"expert on {args.split}: success {result['success_rate']:.1%} over "
               f"{result['episodes']} episodes, {result['mean_steps']:.1f} steps/episode, "
-              f"{result['steps_per_s']:.0f} env steps/s, {result['expert_ms']:.2f} ms/label")
+              f"{result['steps_per_s']:.0f} env steps/s ({result['steps_per_cpu_s']:.0f} per "
+              f"CPU-second), {result['expert_ms']:.2f} ms/label")
     return 0
 
 

@@ -5,10 +5,11 @@ sees. Once per episode it ray-casts the object's surface and synthesises a goal 
 parallel-jaw grasps from many approach directions (top-down and tilted at several azimuths,
 closing across the narrow or the wide side, both finger orders). At every call it takes the
 grasp nearest to the current EE by control-point distance among those that are reachable (IK on
-a kinematic twin, cached) and clear of the table, then steers straight at it: first to a
-pre-grasp standoff on the approach axis, then along the axis into the grasp. Being a function
-of the current state only, it labels any state (DAgger) in well under a millisecond once the
-episode's grasp set exists.
+a kinematic twin, cached) and clear of the table, sticking to its previous choice unless another
+is clearly nearer. It moves in joint space to a pre-grasp standoff on the approach axis, then in
+a straight line along the axis into the grasp. It replans from whatever state it is asked about
+(DAgger labels, pushes) in a few milliseconds once the episode's grasp set exists; the only
+memory it keeps is that grasp set, IK seeds and the current choice.
 
 Labels, matching GA-DDPG: the action a*_t realises ``T_ee⁻¹ T_target`` (clipped to the action
 bounds); the goal g*_t = ``T_ee⁻¹ T_grasp`` is the chosen final grasp relative to the current
@@ -333,15 +334,17 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
     """Roll out the expert; episode i uses ``reset(seed=seed + i)``.
 
     Returns ``episodes``, ``success_rate``, ``successes`` (per episode), ``mean_steps``,
-    ``wall_time_s``, ``steps_per_s`` (env steps incl. resets and planning) and
-    ``expert_ms`` (mean wall time of one `GraspExpert.action` call).
+    ``wall_time_s``, ``steps_per_s`` (env steps incl. resets and planning), ``cpu_time_s`` and
+    ``steps_per_cpu_s`` (the same per second of this process's CPU time, which a machine shared
+    with other jobs does not inflate) and ``expert_ms`` (mean wall time of one
+    `GraspExpert.action` call).
     """
     dart = noise if isinstance(noise, DartNoise) else DartNoise(sigma=float(noise))
     env = PandaGraspEnv(split=split, **env_kwargs)
     planner = GraspExpert(env, expert)
     rng = np.random.default_rng(seed)
     successes, steps, expert_time = [], 0, 0.0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     try:
         for i in range(episodes):
             env.reset(seed=seed + i)
@@ -356,9 +359,10 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
             successes.append(bool(info["success"]))
     finally:
         env.close()
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return {"split": split, "episodes": episodes, "seed": seed,
             "noise": {"sigma": dart.sigma, "push_prob": dart.push_prob},
             "success_rate": float(np.mean(successes)), "successes": successes,
             "mean_steps": steps / episodes, "wall_time_s": wall, "steps_per_s": steps / wall,
+            "cpu_time_s": cpu, "steps_per_cpu_s": steps / cpu,
             "expert_ms": 1e3 * expert_time / max(steps, 1)}
