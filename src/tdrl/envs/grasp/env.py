@@ -75,6 +75,11 @@ class GraspConfig:
         if not 0.0 < self.close_depth < 0.04:
             raise ValueError(f"close_depth={self.close_depth} must lie in (0, 0.04) m, the "
                              "finger length")
+        if not 10.0 <= self.camera_fov <= 120.0:
+            raise ValueError(f"camera_fov={self.camera_fov} must be a field of view in degrees, "
+                             "10–120")
+        if self.max_translation <= 0.0 or self.max_rotation_deg <= 0.0:
+            raise ValueError("max_translation and max_rotation_deg must be positive step bounds")
 
 
 # ----- the simulator: everything that talks to PyBullet lives below, up to PandaGraspEnv -----
