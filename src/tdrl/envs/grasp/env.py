@@ -411,9 +411,12 @@ class PandaScene:
         return geo.transform_points(t_world_cam, cam)
 
     def third_person_rgb(self, width: int, height: int) -> np.ndarray:
-        """An RGB frame (height, width, 3) uint8 from a fixed camera looking at the object."""
+        """An RGB frame (height, width, 3) uint8 from a camera beside the table that frames
+        the object and the arm above it."""
         b = self.bullet
-        view = b.computeViewMatrixFromYawPitchRoll(self.object_centre(), 1.0, 50.0, -30.0, 0.0, 2)
+        centre = self.object_centre()
+        target = (0.5 * centre[0] + 0.15, 0.5 * centre[1], 0.2)
+        view = b.computeViewMatrixFromYawPitchRoll(target, 0.9, 60.0, -25.0, 0.0, 2)
         proj = b.computeProjectionMatrixFOV(50.0, width / height, 0.05, 5.0)
         _, _, rgb, _, _ = b.getCameraImage(width, height, view, proj,
                                            renderer=pb.ER_TINY_RENDERER)
