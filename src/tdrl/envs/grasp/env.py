@@ -93,11 +93,12 @@ _UPPER = (2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671)
 _RANGES = tuple(u - lo for u, lo in zip(_UPPER, _LOWER, strict=True))
 _OBJECT_REGION = ((0.45, 0.65), (-0.15, 0.15))  # x, y ranges on the table, metres
 _CAMERA_NEAR, _CAMERA_FAR = 0.02, 1.5
-# Wrist camera: beside the hand (+x in the EE frame), 10 cm behind the fingertips, toed in so
-# its optical axis crosses the gripper axis 20 cm ahead. OpenGL cameras look along their -z.
+# Wrist camera: on the hand's front face, 5 cm to its side (+x in the EE frame) and 3.5 cm behind
+# the fingertips, so the hand body stays behind it; toed in so its optical axis crosses the
+# gripper axis 25 cm ahead. OpenGL cameras look along their -z.
 _T_EE_CAMERA = np.eye(4)
-_T_EE_CAMERA[:3, :3] = geo.frame_from_z_axis(-np.array([-0.05, 0.0, 0.30]), np.array([0, -1, 0]))
-_T_EE_CAMERA[:3, 3] = (0.05, 0.0, -0.10)
+_T_EE_CAMERA[:3, :3] = geo.frame_from_z_axis(-np.array([-0.05, 0.0, 0.285]), np.array([0, -1, 0]))
+_T_EE_CAMERA[:3, 3] = (0.05, 0.0, -0.035)
 
 
 class BulletClient:
