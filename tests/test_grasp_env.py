@@ -114,9 +114,12 @@ def test_aggregation_keeps_old_points_and_grows(env: PandaGraspEnv) -> None:
 def test_same_seed_same_episode() -> None:
     actions = np.random.default_rng(0).uniform(-1, 1, (3, 6)).astype(np.float32)
     runs = []
-    for other in (11, 12):
-        env = PandaGraspEnv(num_points=128)
-        env.reset(seed=other)  # a different history must not matter
+    for history in ([], [11, 12]):
+        env = PandaGraspEnv(num_points=128, horizon=4)
+        for other in history:  # whole episodes, close-and-lift included, must not matter
+            env.reset(seed=other)
+            while not env.step(np.array([0, 0, 1, 0, 0, 0], np.float32))[2]:
+                pass
         obs, info = env.reset(seed=5)
         trace = [info["object"], env.ee_pose(), obs["points"]]
         for action in actions:

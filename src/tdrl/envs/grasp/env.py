@@ -225,8 +225,10 @@ class PandaScene:
     def reset(self, rng: np.random.Generator, start_distance: tuple[float, float], cone: float,
               jitter: float) -> None:
         """New object at a random settled pose, EE on the start cap facing it."""
-        # A fresh simulation per episode: no contact caches survive, so seeds replay exactly.
-        self._build_world()
+        # The world is built once; removing the object clears all of its contacts and the arm's
+        # joints and motors are reset, so a seed replays exactly whatever ran before (tested).
+        if self.robot < 0:
+            self._build_world()
         while True:
             spec = self.objects[int(rng.integers(len(self.objects)))]
             scale = float(rng.uniform(*spec.scale))
@@ -267,6 +269,9 @@ class PandaScene:
         quat = geo.matrix_to_quat(yaw @ upright)
         self.object = b.loadURDF(os.path.join(self._data, spec.urdf), (xy[0], xy[1], 0.5), quat,
                                  globalScaling=scale)
+        # random_urdfs have no rolling resistance, so round blobs rock for seconds; a little,
+        # as any real object has, lets them come to rest in a fraction of the time.
+        b.changeDynamics(self.object, -1, rollingFriction=0.001, spinningFriction=0.001)
         lo, _ = b.getAABB(self.object)
         b.resetBasePositionAndOrientation(self.object, (xy[0], xy[1], 0.5 - lo[2] + 0.002), quat)
         still = 0
