@@ -339,6 +339,8 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
     with other jobs does not inflate) and ``expert_ms`` (mean wall time of one
     `GraspExpert.action` call).
     """
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
     dart = noise if isinstance(noise, DartNoise) else DartNoise(sigma=float(noise))
     env = PandaGraspEnv(split=split, **env_kwargs)
     planner = GraspExpert(env, expert)
