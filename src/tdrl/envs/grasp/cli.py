@@ -1,0 +1,115 @@
+"""``tdrl grasp``: command-line tools for the grasping task.
+
+``tdrl grasp expert --episodes N --split train|test|shapes [--seed S] [--noise σ] [--json]``
+rolls out the privileged expert and reports its success rate and speed.
+``tdrl grasp bench --episodes N [--num-points P] [--json]`` times the env alone (random
+actions drifting towards the object), separating step, reset and CPU time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from tdrl.envs.grasp.objects import SPLITS
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tdrl grasp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    expert = sub.add_parser("expert", help="roll out the privileged expert and report success")
+    expert.add_argument("--episodes", type=int, default=100, help="episodes to run (≥ 1)")
+    # Not `choices=`: argparse's own error is a usage dump; ours names the fix in one line.
+    expert.add_argument("--split", default="test", help=f"object set: {' | '.join(SPLITS)}")
+    expert.add_argument("--seed", type=int, default=0, help="episode i uses reset(seed=S + i)")
+    expert.add_argument("--noise", type=float, default=0.0,
+                        help="DART noise: std of Gaussian noise on executed actions")
+    expert.add_argument("--num-points", type=int, default=1024, help="points per observation")
+    expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    bench = sub.add_parser("bench", help="time env steps and resets under random actions")
+    bench.add_argument("--episodes", type=int, default=20, help="episodes to run (≥ 1)")
+    bench.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
+    bench.add_argument("--num-points", type=int, default=1024, help="points per observation")
+    bench.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    return parser
+
+
+def benchmark_env(episodes: int, split: str = "train", num_points: int = 1024, seed: int = 0
+                  ) -> dict[str, Any]:
+    """Time `PandaGraspEnv` under random actions whose z (approach) component is ≥ 0, so
+    episodes get near the object and render it large, the camera's costly case."""
+    from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
+
+    env = PandaGraspEnv(split=split, num_points=num_points)
+    rng = np.random.default_rng(seed)
+    step_wall = step_cpu = reset_wall = 0.0
+    steps = 0
+    for i in range(episodes):
+        tick = time.perf_counter()
+        env.reset(seed=seed + i)
+        reset_wall += time.perf_counter() - tick
+        done = False
+        while not done:
+            action = rng.uniform(-1.0, 1.0, 6).astype(np.float32)
+            action[2] = abs(action[2])
+            tick, cpu_tick = time.perf_counter(), time.process_time()
+            _, _, terminated, truncated, _ = env.step(action)
+            step_wall += time.perf_counter() - tick
+            step_cpu += time.process_time() - cpu_tick
+            steps += 1
+            done = terminated or truncated
+    env.close()
+    return {"split": split, "episodes": episodes, "num_points": num_points, "steps": steps,
+            "step_ms": 1e3 * step_wall / steps, "steps_per_s": steps / step_wall,
+            "steps_per_cpu_s": steps / step_cpu, "reset_ms": 1e3 * reset_wall / episodes,
+            "steps_per_s_with_resets": steps / (step_wall + reset_wall)}
+
+
+def _user_error(message: str) -> int:
+    print(f"tdrl grasp: error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit status (2 for a user error)."""
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its message
+        return int(exc.code or 0)
+    if args.split not in SPLITS:
+        return _user_error(f"unknown --split {args.split!r}; use one of {', '.join(SPLITS)}")
+    if args.episodes < 1:
+        return _user_error(f"--episodes must be at least 1, got {args.episodes}")
+    if args.num_points < 1:
+        return _user_error(f"--num-points must be at least 1, got {args.num_points}")
+    if args.command == "bench":
+        result = benchmark_env(args.episodes, args.split, args.num_points)
+        print(json.dumps(result) if args.json else
+              f"env on {args.split}: {result['steps_per_s']:.0f} steps/s "
+              f"({result['steps_per_cpu_s']:.0f} per CPU-second), reset {result['reset_ms']:.0f} "
+              f"ms, {result['steps_per_s_with_resets']:.0f} steps/s with resets")
+        return 0
+    if args.noise < 0.0:
+        return _user_error(f"--noise must be ≥ 0 (a standard deviation), got {args.noise}")
+
+    from tdrl.envs.grasp.expert import run_expert_episodes  # imports pybullet: only when used
+
+    result = run_expert_episodes(args.split, args.episodes, args.seed, noise=args.noise,
+                                 num_points=args.num_points)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"expert on {args.split}: success {result['success_rate']:.1%} over "
+              f"{result['episodes']} episodes, {result['mean_steps']:.1f} steps/episode, "
+              f"{result['steps_per_s']:.0f} env steps/s ({result['steps_per_cpu_s']:.0f} per "
+              f"CPU-second), {result['expert_ms']:.2f} ms/label")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
