@@ -132,8 +132,9 @@ class VectorReplay:
 class FrameReplay:
     """Atari memory: one uint8 frame per slot, per-env rings, stacks rebuilt when sampling.
 
-    Per slot: frame (84×84 B), act (int32), rew (float32), and 1-byte flags — 7,066 bytes, so
-    1M slots take 7.07 GB (6.58 GiB); stacking 4 frames for s and again for s' would take 8×.
+    Per slot: frame (84×84 = 7,056 B), act, rew, terminated, ends (4 B each), first, valid
+    (1 B each) = 7,074 B, so 1M transitions take 7.07 GB (6.59 GiB), plus one slot per episode
+    for its final frame; storing stacked s and s' as float32 would take 32× that.
     """
 
     def __init__(self, capacity: int, num_envs: int, frame_shape: tuple[int, int],

@@ -290,6 +290,24 @@ def greedy_actions(q_net: nn.Module, obs: np.ndarray, device: torch.device) -> n
         return q_net(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
 
 
+def collect(envs: gym.vector.VectorEnv, memory: FrameReplay | VectorReplay,
+            sampler: UniformSampler | PrioritizedSampler, obs: np.ndarray,
+            act: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    """Step all envs once and store (s, a, r, s', terminated) with the true s' at episode ends.
+
+    SAME_STEP autoreset: the step that ends an episode already returns the next episode's first
+    observation, so no fake "reset transition" is ever produced.
+    """
+    next_obs, rew, terminated, truncated, infos = envs.step(act)
+    real_next = real_next_obs(next_obs, infos)  # truncation bootstraps from the true s'
+    if isinstance(memory, FrameReplay):
+        slots, is_tr = memory.add(act, rew, real_next, terminated, truncated, next_obs)
+    else:
+        slots, is_tr = memory.add(obs, act, rew, real_next, terminated, truncated)
+    sampler.added(slots, is_tr)
+    return next_obs, infos
+
+
 def train(cfg: Config, run: Run) -> dict[str, Any]:
     device = resolve_device(cfg.device)
     rng = seed_everything(cfg.seed)
@@ -349,14 +367,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
             act = (rng.integers(n_actions, size=cfg.num_envs) if explore.all()
                    else np.where(explore, rng.integers(n_actions, size=cfg.num_envs),
                                  greedy_actions(q_net, obs, device)))
-        next_obs, rew, terminated, truncated, infos = envs.step(act)
-        real_next = real_next_obs(next_obs, infos)  # truncation bootstraps from the true s'
-        if isinstance(memory, FrameReplay):
-            slots, is_tr = memory.add(act, rew, real_next, terminated, truncated, next_obs)
-        else:
-            slots, is_tr = memory.add(obs, act, rew, real_next, terminated, truncated)
-        sampler.added(slots, is_tr)
-        obs = next_obs
+        obs, infos = collect(envs, memory, sampler, obs, act)
         prev, step = step, step + cfg.num_envs
         recent += finished_episodes(infos)
         if "_game_score" in infos:

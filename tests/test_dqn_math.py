@@ -1,0 +1,121 @@
+"""DQN's math on hand-computed numbers: TD target, Double DQN, losses, networks, n-step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tdrl.algos.dqn import Config, build_q_network, dqn_loss, td_target, update
+from tdrl.buffers import Batch
+from tdrl.nets import count_parameters
+from tdrl.replay import Sample, VectorReplay
+
+
+def test_td_target_three_transitions_terminal_and_truncated():
+    # (r, terminated, max_a' Q_φ⁻(s', a')): an ordinary step, a terminal step, a truncated step
+    rew = torch.tensor([1.0, 2.0, -1.0])
+    terminated = torch.tensor([0.0, 1.0, 0.0])  # the truncated one is NOT terminated
+    next_q = torch.tensor([[0.5, 3.0], [10.0, 4.0], [2.0, -7.0]])
+    y = td_target(rew, terminated, torch.full((3,), 0.9), next_q)
+    # 1 + 0.9·3 = 3.7;  2 (no bootstrap);  −1 + 0.9·2 = 0.8 (truncation still bootstraps)
+    torch.testing.assert_close(y, torch.tensor([3.7, 2.0, 0.8]))
+
+
+def test_double_dqn_target_uses_online_argmax():
+    rew, term, disc = torch.zeros(2), torch.zeros(2), torch.ones(2)
+    next_q_target = torch.tensor([[1.0, 5.0, 2.0], [4.0, 0.0, 9.0]])
+    next_q_online = torch.tensor([[3.0, 0.0, 1.0], [0.0, 8.0, 1.0]])  # argmax: 0 and 1
+    y = td_target(rew, term, disc, next_q_target, next_q_online)
+    torch.testing.assert_close(y, torch.tensor([1.0, 0.0]))  # not the max 5 and 9
+    torch.testing.assert_close(td_target(rew, term, disc, next_q_target), torch.tensor([5.0, 9.0]))
+
+
+def test_losses_by_hand():
+    q, y, w = torch.tensor([1.0, 0.0, 3.0]), torch.tensor([0.5, 2.0, 3.0]), torch.ones(3)
+    torch.testing.assert_close(dqn_loss(q, y, w, "mse"), torch.tensor((0.25 + 4.0) / 3))
+    # Huber δ=1: 0.5·0.5² = 0.125;  |−2| − 0.5 = 1.5;  0
+    torch.testing.assert_close(dqn_loss(q, y, w, "huber"), torch.tensor((0.125 + 1.5) / 3))
+    torch.testing.assert_close(dqn_loss(q, y, torch.tensor([2.0, 0.0, 1.0]), "mse"),
+                               torch.tensor(0.5 / 3))
+
+
+def test_update_step_descends_the_lecture_loss():
+    torch.manual_seed(0)
+    cfg = Config(hidden_sizes=(8,), loss="mse", max_grad_norm=None, lr=1e-2)
+    q_net, target = build_q_network(cfg, (3,), 2), build_q_network(cfg, (3,), 2)
+    target.load_state_dict(q_net.state_dict())
+    opt = torch.optim.SGD(q_net.parameters(), lr=1e-2)
+    obs, next_obs = torch.randn(16, 3), torch.randn(16, 3)
+    act = torch.randint(0, 2, (16,))
+    batch = Batch(obs, act, torch.randn(16), next_obs, torch.zeros(16))
+    sample = Sample(batch, torch.full((16,), 0.99), torch.ones(16), torch.arange(16))
+    with torch.no_grad():
+        y = batch.rew + 0.99 * target(next_obs).max(1).values
+        before = ((q_net(obs).gather(1, act[:, None]).squeeze(1) - y) ** 2).mean()
+    out = update(q_net, target, opt, sample, cfg)
+    torch.testing.assert_close(out["loss/td"], before)  # the loss is exactly (1/N) Σ (Q − y)²
+    with torch.no_grad():
+        after = ((q_net(obs).gather(1, act[:, None]).squeeze(1) - y) ** 2).mean()
+    assert after < before
+    assert all(p.grad is None for p in target.parameters())  # φ⁻ gets no gradient
+
+
+def test_dqn2013_network_shapes_and_parameter_count():
+    net = build_q_network(Config(env="ALE/Pong-v5", network="dqn2013"), (4, 84, 84), 6)
+    convs = [m for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size, c.stride) for c in convs] == [
+        (4, 16, (8, 8), (4, 4)), (16, 32, (4, 4), (2, 2))]
+    linears = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    assert [(lin.in_features, lin.out_features) for lin in linears] == [(32 * 9 * 9, 256), (256, 6)]
+    # 16·4·64+16 + 32·16·16+32 + 2592·256+256 + 256·6+6
+    assert count_parameters(net) == 4_112 + 8_224 + 663_808 + 1_542 == 677_686
+    x = torch.randint(0, 256, (2, 4, 84, 84), dtype=torch.uint8)
+    assert net(x).shape == (2, 6)
+
+
+def test_nature2015_network_parameter_count():
+    net = build_q_network(Config(network="nature2015"), (4, 84, 84), 6)
+    # 8,224 + 32,832 + 36,928 + 3136·512+512 + 512·6+6
+    assert count_parameters(net) == 8_224 + 32_832 + 36_928 + 1_606_144 + 3_078
+
+
+def test_dueling_head_mean_advantage_is_zero():
+    torch.manual_seed(0)
+    net = build_q_network(Config(hidden_sizes=(16, 16), dueling=True), (5,), 3)
+    x = torch.randn(7, 5)
+    feats = net.features(x)
+    q = net(x)
+    torch.testing.assert_close(q.mean(dim=1, keepdim=True), net.value(feats))  # mean_a Q = V
+
+
+def test_n_step_return_by_hand_two_envs():
+    # env 0: rewards 1, 2, 3, 4 (no end); env 1: rewards 10, 20 (episode ends), 30, 40
+    mem = VectorReplay(100, num_envs=2, obs_shape=(1,))
+    mem.n_step = 3
+    rews = [(1, 10), (2, 20), (3, 30), (4, 40)]
+    ends = [(0, 0), (0, 1), (0, 0), (0, 0)]
+    for t, (r, e) in enumerate(zip(rews, ends, strict=True)):
+        obs = np.array([[t], [100 + t]], dtype=np.float32)
+        mem.add(obs, np.zeros(2), np.array(r, dtype=np.float32), obs + 1,
+                np.array(e, dtype=bool), np.zeros(2, dtype=bool))
+    g = 0.5
+    batch, discount = mem.gather(torch.tensor([0, 1, 3]), g, 3)
+    # env 0 from t=0: 1 + .5·2 + .25·3 = 2.75, s' = obs(t=3) = 3, γ³
+    # env 1 from t=0: 10 + .5·20 = 20 (ends at t=1, terminated), s' = 102, γ²
+    # env 1 from t=1: 20 alone, γ¹
+    torch.testing.assert_close(batch.rew, torch.tensor([2.75, 20.0, 20.0]))
+    torch.testing.assert_close(batch.next_obs[:, 0], torch.tensor([3.0, 102.0, 102.0]))
+    torch.testing.assert_close(batch.terminated, torch.tensor([0.0, 1.0, 1.0]))
+    torch.testing.assert_close(discount, torch.tensor([0.125, 0.25, 0.5]))
+    # the newest (n−1) steps have no complete window yet
+    assert mem.sampleable(torch.arange(8)).tolist() == [True] * 4 + [False] * 4
+
+
+@pytest.mark.parametrize("bad", [{"tau": 0.0}, {"n_step": 0}, {"eps_end": 1.5},
+                                 {"buffer_size": 4, "batch_size": 32}])
+def test_config_rejects_bad_values(bad):
+    from tdrl.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        Config(**bad)
