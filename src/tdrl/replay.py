@@ -71,7 +71,7 @@ def n_step_indices(idx: torch.Tensor, rew: torch.Tensor, ends: torch.Tensor, str
 
 
 class VectorReplay:
-    """Uniform ring of transitions from `num_envs` envs; env i's step t+1 lies `num_envs` slots on."""
+    """Ring of transitions from `num_envs` envs; env i's step t+1 lies `num_envs` slots on."""
 
     def __init__(self, capacity: int, num_envs: int, obs_shape: tuple[int, ...],
                  obs_dtype: np.dtype | type = np.float32, device: str | torch.device = "cpu",
@@ -89,7 +89,7 @@ class VectorReplay:
 
     def add(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
             terminated: np.ndarray, truncated: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Store one env step of all envs; returns (written slots, which of them are transitions)."""
+        """Store one env step of all envs; returns (written slots, which are transitions)."""
         idx = (self.base.pos + torch.arange(self.num_envs)) % self.num_slots
         self.base.add(obs, act, rew, next_obs, terminated)
         self.ends[idx] = torch.as_tensor(np.logical_or(terminated, truncated), dtype=torch.float32)

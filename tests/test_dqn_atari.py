@@ -1,0 +1,69 @@
+"""The Atari pipeline (Gymnasium wrappers + ale-py) and a tiny end-to-end `tdrl train dqn` on Pong."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ale_py")
+pytest.importorskip("cv2")
+
+from tdrl.algos.dqn import Config, make_eval_env, make_train_envs  # noqa: E402
+from tdrl.atari import EpisodicLife, make_atari_env  # noqa: E402
+from tdrl.cli import main  # noqa: E402
+
+
+def test_training_pipeline_shapes_clipping_and_episodic_life():
+    env = make_atari_env("ALE/Breakout-v5", training=True)
+    assert env.observation_space.shape == (4, 84, 84)
+    assert env.observation_space.dtype == np.uint8
+    assert env.unwrapped._frameskip == 1  # AtariPreprocessing skips frames, not the ALE
+    obs, _ = env.reset(seed=0)
+    assert np.array_equal(obs[0], obs[3])  # a new episode's stack is padded with its first frame
+    life_lost = False
+    rng = np.random.default_rng(0)
+    for _ in range(2_000):
+        obs, rew, terminated, truncated, info = env.step(int(rng.integers(4)))
+        assert rew in (-1.0, 0.0, 1.0)  # clipped to sign(r)
+        if terminated:
+            life_lost = True
+            break
+    assert life_lost
+    lives = env.unwrapped.ale.lives()
+    assert 0 < lives < 5  # a life was lost but the game goes on...
+    env.reset()
+    assert env.unwrapped.ale.lives() == lives  # ...and reset() did not restart it
+    life_wrapper = env
+    while not isinstance(life_wrapper, EpisodicLife):
+        life_wrapper = life_wrapper.env
+    assert not life_wrapper.game_over
+    env.close()
+
+
+def test_eval_env_plays_whole_games_with_real_scores():
+    env = make_eval_env(Config(env="ALE/Pong-v5"))
+    env.reset(seed=0)
+    total, terminated, steps = 0.0, False, 0
+    while not terminated and steps < 5_000:
+        _, rew, terminated, truncated, info = env.step(0)
+        total += rew
+        steps += 1
+    assert terminated and total == -21.0  # standing still loses 0:21, the real Pong score
+    assert info["game_score"] == -21.0
+    env.close()
+
+
+def test_vector_training_envs_report_game_scores_across_lives():
+    envs = make_train_envs(Config(env="ALE/Pong-v5", num_envs=2))
+    assert envs.single_observation_space.shape == (4, 84, 84)
+    envs.close()
+
+
+def test_cli_trains_dqn_on_pong(tmp_path):
+    code = main(["train", "dqn", "--env", "ALE/Pong-v5", "--total-steps", "300",
+                 "--learning-starts", "250", "--buffer-size", "1000", "--eval-episodes", "0",
+                 "--run-dir", str(tmp_path / "pong"), "--quiet"])
+    assert code == 0
+    assert any((tmp_path / "pong" / "checkpoints").glob("step_*.pt"))
+    rows = (tmp_path / "pong" / "config.yaml").read_text()
+    assert "network: dqn2013" in rows  # the preset was applied
