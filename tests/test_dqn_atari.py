@@ -1,4 +1,4 @@
-"""The Atari pipeline (Gymnasium wrappers + ale-py) and a tiny end-to-end `tdrl train dqn` on Pong."""
+"""The Atari pipeline (Gymnasium wrappers + ale-py) and a tiny `tdrl train dqn` run on Pong."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 pytest.importorskip("ale_py")
 pytest.importorskip("cv2")
 
-from tdrl.algos.dqn import Config, make_eval_env, make_train_envs  # noqa: E402
-from tdrl.atari import EpisodicLife, make_atari_env  # noqa: E402
-from tdrl.cli import main  # noqa: E402
+from tdrl.algos.dqn import Config, make_eval_env, make_train_envs
+from tdrl.atari import EpisodicLife, make_atari_env
+from tdrl.cli import main
 
 
 def test_training_pipeline_shapes_clipping_and_episodic_life():
@@ -23,7 +23,7 @@ def test_training_pipeline_shapes_clipping_and_episodic_life():
     life_lost = False
     rng = np.random.default_rng(0)
     for _ in range(2_000):
-        obs, rew, terminated, truncated, info = env.step(int(rng.integers(4)))
+        obs, rew, terminated, _truncated, _info = env.step(int(rng.integers(4)))
         assert rew in (-1.0, 0.0, 1.0)  # clipped to sign(r)
         if terminated:
             life_lost = True
@@ -45,7 +45,7 @@ def test_eval_env_plays_whole_games_with_real_scores():
     env.reset(seed=0)
     total, terminated, steps = 0.0, False, 0
     while not terminated and steps < 5_000:
-        _, rew, terminated, truncated, info = env.step(0)
+        _, rew, terminated, _truncated, info = env.step(0)
         total += rew
         steps += 1
     assert terminated and total == -21.0  # standing still loses 0:21, the real Pong score
