@@ -61,7 +61,7 @@ def run_tdrl(env: str, steps: int, seed: int, params: dict[str, Any], episodes: 
 
 
 def run_sb3(env: str, steps: int, seed: int, params: dict[str, Any], episodes: int,
-            atari: bool) -> dict[str, Any]:
+            atari: bool, flush_denormal: bool = False) -> dict[str, Any]:
     import gymnasium as gym
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_util import make_atari_env
@@ -77,7 +77,9 @@ def run_sb3(env: str, steps: int, seed: int, params: dict[str, Any], episodes: i
     else:
         model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
     t0 = time.perf_counter()
+    torch.set_flush_denormal(flush_denormal)
     model.learn(total_timesteps=steps)
+    torch.set_flush_denormal(False)
     sps = steps / (time.perf_counter() - t0)
     cfg = tdrl.api.resolve_config("dqn", env, use_preset=False)
 
@@ -95,6 +97,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--episodes", type=int, default=None)
+    parser.add_argument("--sb3-flush-denormal", action="store_true",
+                        help="also give SB3 tdrl's torch.set_flush_denormal(True) (extra runs)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.task == "cartpole":
@@ -103,7 +107,8 @@ def main() -> None:
     else:
         env, steps, atari = "ALE/Pong-v5", args.steps or 20_000, True
         (sb3_params, ours), episodes = pong_settings(steps), args.episodes or 1
-    rows = []
+    rows: list[tuple[int, dict[str, Any], dict[str, Any]]] = []
+    extra: list[tuple[int, dict[str, Any], dict[str, Any]]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             ours_r = run_tdrl(env, steps, seed, ours, episodes, Path(tmp))
@@ -113,6 +118,11 @@ def main() -> None:
             print(f"sb3  seed {seed}: {sb3_r['sps']:.0f} steps/s, eval return {sb3_r['return']}",
                   flush=True)
             rows.append((seed, ours_r, sb3_r))
+            if args.sb3_flush_denormal:
+                fd = run_sb3(env, steps, seed, sb3_params, episodes, atari, flush_denormal=True)
+                print(f"sb3+flush seed {seed}: {fd['sps']:.0f} steps/s, eval return "
+                      f"{fd['return']}", flush=True)
+                extra.append((seed, ours_r, fd))
     print(f"\n{env}, {steps} env steps, torch threads {torch.get_num_threads()}")
     print("| seed | tdrl steps/s | SB3 steps/s | ratio | tdrl eval return | SB3 eval return |")
     print("|---|---|---|---|---|---|")
@@ -121,6 +131,11 @@ def main() -> None:
               f"{a['return']:.1f} | {b['return']:.1f} |")
     ratio = np.mean([a["sps"] / b["sps"] for _, a, b in rows])
     print(f"mean speed ratio tdrl/SB3: {ratio:.2f}×")
+    if extra:
+        ratio = np.mean([a["sps"] / b["sps"] for _, a, b in extra])
+        print(f"mean speed ratio tdrl/(SB3 with flush-denormal): {ratio:.2f}× "
+              + ", ".join(f"seed {s}: {b['sps']:.0f} steps/s, return {b['return']:.1f}"
+                          for s, _, b in extra))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("ale_py")
 pytest.importorskip("cv2")
 
-from tdrl.algos.dqn import Config, make_eval_env, make_train_envs
+from tdrl.algos.dqn import Config, game_scores, make_eval_env, make_train_envs
 from tdrl.atari import EpisodicLife, make_atari_env
 from tdrl.cli import main
 
@@ -53,10 +53,21 @@ def test_eval_env_plays_whole_games_with_real_scores():
     env.close()
 
 
-def test_vector_training_envs_report_game_scores_across_lives():
-    envs = make_train_envs(Config(env="ALE/Pong-v5", num_envs=2))
+def test_vector_training_envs_report_real_game_scores_across_lives():
+    envs = make_train_envs(Config(env="ALE/Breakout-v5", num_envs=1))
     assert envs.single_observation_space.shape == (4, 84, 84)
+    envs.reset(seed=0)
+    envs.action_space.seed(0)
+    lives_ended, scores = 0, []
+    for _ in range(3_000):
+        _, _, terminated, truncated, infos = envs.step(envs.action_space.sample())
+        lives_ended += int(terminated[0])
+        scores += game_scores(infos)
+        if scores:
+            break
     envs.close()
+    assert lives_ended == 5 and len(scores) == 1  # five "episodes" for learning, one game
+    assert scores[0] >= 0.0
 
 
 def test_cli_trains_dqn_on_pong(tmp_path):

@@ -9,7 +9,7 @@ import torch
 from tdrl.algos.dqn import Config, build_q_network, dqn_loss, td_target, update
 from tdrl.buffers import Batch
 from tdrl.nets import count_parameters
-from tdrl.replay import Sample, VectorReplay
+from tdrl.replay import Sample, UniformSampler, VectorReplay
 
 
 def test_td_target_three_transitions_terminal_and_truncated():
@@ -119,3 +119,36 @@ def test_config_rejects_bad_values(bad):
 
     with pytest.raises(ConfigError):
         Config(**bad)
+
+
+def test_round_with_shared_targets_equals_one_update_at_a_time():
+    """_train_round's batched y (one φ⁻ forward per copy interval) changes nothing."""
+    from tdrl.algos.dqn import _optimizer, _train_round
+
+    cfg = Config(hidden_sizes=(16,), batch_size=8, target_update_interval=3, lr=1e-2)
+    results = []
+    for share in (True, False):
+        torch.manual_seed(0)
+        q_net, target = build_q_network(cfg, (3,), 2), build_q_network(cfg, (3,), 2)
+        target.load_state_dict(q_net.state_dict())
+        mem = VectorReplay(100, 1, (3,))
+        rng = np.random.default_rng(0)
+        for _ in range(50):
+            mem.add(rng.normal(size=(1, 3)), rng.integers(2, size=1), rng.normal(size=1),
+                    rng.normal(size=(1, 3)), rng.random(1) < 0.2, np.zeros(1, bool))
+        sampler = UniformSampler(mem, seed=1)
+        if share:
+            _train_round(q_net, target, _optimizer(cfg, q_net), sampler, cfg, 7, 1)
+        else:  # the same minibatches, one update and one target forward at a time
+            opt = _optimizer(cfg, q_net)
+            big = sampler.sample(7 * 8, cfg.gamma, 1)
+            for i in range(7):
+                sl = slice(8 * i, 8 * (i + 1))
+                s = Sample(Batch(*(t[sl] for t in big.batch)), big.discount[sl],
+                           big.weights[sl], big.idx[sl])
+                update(q_net, target, opt, s, cfg)
+                if (1 + i + 1) % 3 == 0:
+                    target.load_state_dict(q_net.state_dict())
+        results.append([p.detach().clone() for p in q_net.parameters()])
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b)

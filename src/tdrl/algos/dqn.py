@@ -62,14 +62,26 @@ def dqn_loss(q_sa: torch.Tensor, y: torch.Tensor, weights: torch.Tensor,
     return (weights * per_sample).mean()
 
 
-def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
-           sample: Sample, cfg: Config) -> dict[str, torch.Tensor]:
-    """One gradient step on the DQN loss; returns detached tensors (no host sync here)."""
+def targets(q_net: nn.Module, target_net: nn.Module, sample: Sample, double: bool
+            ) -> torch.Tensor:
+    """y for a sample: max over Q_φ⁻(s', ·), or Double DQN's φ-argmax valued by φ⁻."""
     b = sample.batch
     with torch.no_grad():
         next_q_target = target_net(b.next_obs)  # (B, A)
-        next_q_online = q_net(b.next_obs) if cfg.double else None
-        y = td_target(b.rew, b.terminated, sample.discount, next_q_target, next_q_online)
+        next_q_online = q_net(b.next_obs) if double else None
+        return td_target(b.rew, b.terminated, sample.discount, next_q_target, next_q_online)
+
+
+def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
+           sample: Sample, cfg: Config, y: torch.Tensor | None = None
+           ) -> dict[str, torch.Tensor]:
+    """One gradient step on the DQN loss; returns detached tensors (no host sync here).
+
+    `y` may be passed in when it was computed for several minibatches at once (same φ⁻).
+    """
+    b = sample.batch
+    if y is None:
+        y = targets(q_net, target_net, sample, cfg.double)
     q_sa = q_net(b.obs).gather(1, b.act.long().view(-1, 1)).squeeze(1)  # Q_φ(s_i, a_i), (B,)
     loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
     optimizer.zero_grad(set_to_none=True)
@@ -290,6 +302,14 @@ def greedy_actions(q_net: nn.Module, obs: np.ndarray, device: torch.device) -> n
         return q_net(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
 
 
+def game_scores(infos: dict[str, Any]) -> list[float]:
+    """Real scores of the Atari games that ended this step (SAME_STEP: in `final_info`)."""
+    final = infos.get("final_info", {})
+    if "_game_score" not in final:
+        return []
+    return [float(x) for x in final["game_score"][final["_game_score"]]]
+
+
 def collect(envs: gym.vector.VectorEnv, memory: FrameReplay | VectorReplay,
             sampler: UniformSampler | PrioritizedSampler, obs: np.ndarray,
             act: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
@@ -309,6 +329,17 @@ def collect(envs: gym.vector.VectorEnv, memory: FrameReplay | VectorReplay,
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
+    # Adam's second moments of rarely-active units decay into denormal floats, and CPU arithmetic
+    # on denormals is ~30× slower (measured: fused Adam step 3.6 ms instead of 0.13 ms); values
+    # below 1.2e-38 are far under Adam's ε, so flushing them to zero changes nothing else
+    torch.set_flush_denormal(True)
+    try:
+        return _train(cfg, run)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train(cfg: Config, run: Run) -> dict[str, Any]:
     device = resolve_device(cfg.device)
     rng = seed_everything(cfg.seed)
     envs = make_train_envs(cfg)
@@ -370,8 +401,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
         obs, infos = collect(envs, memory, sampler, obs, act)
         prev, step = step, step + cfg.num_envs
         recent += finished_episodes(infos)
-        if "_game_score" in infos:
-            scores += [float(s) for s in infos["game_score"][infos["_game_score"]]]
+        scores += game_scores(infos)
 
         rounds = step // cfg.train_freq - prev // cfg.train_freq
         if step > cfg.learning_starts and rounds > 0:
@@ -422,20 +452,41 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
                                                                 big.weights, big.idx)),
                           strict=True))
     metrics: dict[str, torch.Tensor] = {}
+    y_seg: list[torch.Tensor] = []
     for i in range(n_updates):
+        y = None
         if uniform:
             *fields, discount, weights, idx = chunks[i]
             sample = Sample(type(big.batch)(*fields), discount, weights, idx)
+            if not cfg.double:  # φ⁻ is fixed until the next copy: one forward for all its batches
+                if not y_seg:
+                    y_seg = _segment_targets(target_net, big, i, n_updates, updates, cfg)
+                y = y_seg.pop(0)
         else:
             sample = sampler.sample(cfg.batch_size, cfg.gamma, cfg.n_step)
-        metrics = update(q_net, target_net, optimizer, sample, cfg)
+        metrics = update(q_net, target_net, optimizer, sample, cfg, y)
         sampler.update_priorities(sample.idx, metrics["td_abs"])
         if (updates + i + 1) % cfg.target_update_interval == 0:
             if cfg.tau == 1.0:  # φ⁻ ← φ
-                torch._foreach_copy_(list(target_net.parameters()), list(q_net.parameters()))
+                with torch.no_grad():
+                    torch._foreach_copy_(list(target_net.parameters()),
+                                         list(q_net.parameters()))
             else:
                 polyak_update(target_net, q_net, rho=1.0 - cfg.tau)
     return metrics
+
+
+def _segment_targets(target_net: nn.Module, big: Sample, start: int, n_updates: int,
+                     updates: int, cfg: Config) -> list[torch.Tensor]:
+    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there)."""
+    to_copy = cfg.target_update_interval - (updates + start) % cfg.target_update_interval
+    end = min(n_updates, start + to_copy)
+    lo, hi = start * cfg.batch_size, end * cfg.batch_size
+    b = big.batch
+    with torch.no_grad():
+        y = td_target(b.rew[lo:hi], b.terminated[lo:hi], big.discount[lo:hi],
+                      target_net(b.next_obs[lo:hi]))
+    return list(y.split(cfg.batch_size))
 
 
 def _optimizer(cfg: Config, q_net: nn.Module) -> torch.optim.Optimizer:
