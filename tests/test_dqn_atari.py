@@ -60,7 +60,7 @@ def test_vector_training_envs_report_real_game_scores_across_lives():
     envs.action_space.seed(0)
     lives_ended, scores = 0, []
     for _ in range(3_000):
-        _, _, terminated, truncated, infos = envs.step(envs.action_space.sample())
+        _, _, terminated, _, infos = envs.step(envs.action_space.sample())
         lives_ended += int(terminated[0])
         scores += game_scores(infos)
         if scores:

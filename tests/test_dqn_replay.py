@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 from tdrl.algos.dqn import collect
@@ -46,6 +47,7 @@ def test_frame_stacks_equal_the_envs_stacked_observations_across_episode_ends():
     obs, _ = envs.reset(seed=3)
     mem.reset(obs)
     expected: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+    ended: dict[int, bool] = {}
     rng = np.random.default_rng(0)
     n_ends = 0
     for _ in range(100):
@@ -56,8 +58,9 @@ def test_frame_stacks_equal_the_envs_stacked_observations_across_episode_ends():
             done = bool("_final_obs" in infos and infos["_final_obs"][e])
             true_next = infos["final_obs"][e] if done else obs[e]
             # layout: transition, then (if the episode ended) its final frame, then the cursor
-            expected[mem._slot(e, int(mem.cursor[e]) - (2 if done else 1))] = (
-                prev[e], true_next, float(act[e]))
+            slot = mem._slot(e, int(mem.cursor[e]) - (2 if done else 1))
+            expected[slot] = (prev[e], true_next, float(act[e]))
+            ended[slot] = done
             n_ends += done
     assert n_ends > 10  # many episode ends, some truncated at t = 7
     idx = torch.arange(mem.num_slots)
@@ -75,6 +78,28 @@ def test_frame_stacks_equal_the_envs_stacked_observations_across_episode_ends():
     # a slot holding only an episode's final frame, or s_t awaiting its action, is no transition
     assert not ok[~mem.valid].any()
     assert torch.all(discount == 0.9)
+    # 3-step returns by brute force over the recorded episodes (FlashEnv pays r = action)
+    mem.n_step = 3
+    ok3 = mem.sampleable(idx)
+    batch3, discount3 = mem.gather(idx[ok3], 0.9, 3)
+    for j, slot in enumerate(idx[ok3].tolist()):
+        ret, m, cur = 0.0, 0, slot
+        while True:
+            ret += 0.9**m * expected[cur][2]
+            m += 1
+            if ended[cur] or m == 3:
+                break
+            cur = mem._slot(cur // mem.per_env, cur % mem.per_env + 1)
+        assert batch3.rew[j].item() == pytest.approx(ret)
+        assert discount3[j].item() == pytest.approx(0.9**m)
+        np.testing.assert_array_equal(batch3.next_obs[j].numpy(), expected[cur][1])
+    mem.n_step = 1
+    # prioritised sampling over the same memory only ever returns sampleable transitions
+    per = PrioritizedSampler(mem, alpha=0.6, beta_start=0.4, eps=1e-6, seed=0)
+    per.added(idx, mem.valid.clone())
+    drawn = per.sample(256, 0.9, 1)
+    assert mem.sampleable(drawn.idx).all()
+    assert len(set(drawn.idx.tolist())) > 30
 
 
 def test_frame_memory_size_per_transition():
