@@ -84,6 +84,8 @@ class VectorReplay:
         self.num_slots = slots
         self.ends = torch.zeros(slots, dtype=torch.float32)  # terminated or truncated
         self.n_step = 1  # set by the sampler: how many newest steps are still incomplete
+        self._arange = torch.arange(num_envs)
+        self._all_transitions = torch.ones(num_envs, dtype=torch.bool)
 
     def filled(self) -> int:
         return len(self.base)
@@ -91,10 +93,19 @@ class VectorReplay:
     def add(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
             terminated: np.ndarray, truncated: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Store one env step of all envs; returns (written slots, which are transitions)."""
-        idx = (self.base.pos + torch.arange(self.num_envs)) % self.num_slots
-        self.base.add(obs, act, rew, next_obs, terminated)
-        self.ends[idx] = torch.as_tensor(np.logical_or(terminated, truncated), dtype=torch.float32)
-        return idx, torch.ones(self.num_envs, dtype=torch.bool)
+        b, n, pos = self.base, self.num_envs, self.base.pos
+        # slots pos..pos+n never wrap (num_slots is a multiple of n), so plain slice copies do;
+        # ReplayBuffer.add's general index_put path costs ~10× more per env step
+        rows = slice(pos, pos + n)
+        b.obs[rows] = torch.from_numpy(np.asarray(obs)).reshape(b.obs[rows].shape)
+        b.next_obs[rows] = torch.from_numpy(np.asarray(next_obs)).reshape(b.obs[rows].shape)
+        b.act[rows] = torch.from_numpy(np.asarray(act))
+        b.rew[rows] = torch.from_numpy(np.asarray(rew, dtype=np.float32))
+        b.terminated[rows] = torch.from_numpy(np.asarray(terminated, dtype=np.float32))
+        self.ends[rows] = torch.from_numpy(np.logical_or(terminated, truncated).astype(np.float32))
+        b.pos = (pos + n) % self.num_slots
+        b.size = min(b.size + n, self.num_slots)
+        return self._arange + pos, self._all_transitions
 
     def break_episodes(self) -> None:
         """The envs were reset mid-episode (resume): end the pending windows as truncations."""
