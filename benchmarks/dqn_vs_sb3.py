@@ -57,7 +57,8 @@ def run_tdrl(env: str, steps: int, seed: int, params: dict[str, Any], episodes: 
                         run_dir=root / f"tdrl-{env.replace('/', '-')}-{seed}", use_preset=False,
                         progress=False, verbose=False, **params)
     ev = tdrl.evaluate(result.run_dir, episodes=episodes, seed=seed)
-    return {"sps": result.summary["sps"], "return": ev["return_mean"]}
+    return {"sps": result.summary["sps"], "cpu_sps": result.summary["cpu_sps"],
+            "return": ev["return_mean"]}
 
 
 def run_sb3(env: str, steps: int, seed: int, params: dict[str, Any], episodes: int,
@@ -76,11 +77,12 @@ def run_sb3(env: str, steps: int, seed: int, params: dict[str, Any], episodes: i
         model = DQN("CnnPolicy", venv, seed=seed, device="cpu", verbose=0, **params)
     else:
         model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
-    t0 = time.perf_counter()
     torch.set_flush_denormal(flush_denormal)
+    t0, cpu0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    torch.set_flush_denormal(False)
     sps = steps / (time.perf_counter() - t0)
+    cpu_sps = steps / (time.process_time() - cpu0)
+    torch.set_flush_denormal(False)
     cfg = tdrl.api.resolve_config("dqn", env, use_preset=False)
 
     def policy(obs: Any) -> int:
@@ -88,7 +90,7 @@ def run_sb3(env: str, steps: int, seed: int, params: dict[str, Any], episodes: i
         return int(model.predict(np.asarray(obs), deterministic=True)[0])
 
     ev = evaluate_policy(make_eval_env(cfg), policy, episodes, seed=seed)
-    return {"sps": sps, "return": ev["return_mean"]}
+    return {"sps": sps, "cpu_sps": cpu_sps, "return": ev["return_mean"]}
 
 
 def main() -> None:
@@ -112,11 +114,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             ours_r = run_tdrl(env, steps, seed, ours, episodes, Path(tmp))
-            print(f"tdrl seed {seed}: {ours_r['sps']:.0f} steps/s, eval return {ours_r['return']}",
-                  flush=True)
+            print(f"tdrl seed {seed}: {ours_r['sps']:.0f} steps/s ({ours_r['cpu_sps']:.0f} per CPU "
+                  f"s), eval return {ours_r['return']}", flush=True)
             sb3_r = run_sb3(env, steps, seed, sb3_params, episodes, atari)
-            print(f"sb3  seed {seed}: {sb3_r['sps']:.0f} steps/s, eval return {sb3_r['return']}",
-                  flush=True)
+            print(f"sb3  seed {seed}: {sb3_r['sps']:.0f} steps/s ({sb3_r['cpu_sps']:.0f} per CPU "
+                  f"s), eval return {sb3_r['return']}", flush=True)
             rows.append((seed, ours_r, sb3_r))
             if args.sb3_flush_denormal:
                 fd = run_sb3(env, steps, seed, sb3_params, episodes, atari, flush_denormal=True)
@@ -124,13 +126,16 @@ def main() -> None:
                       f"{fd['return']}", flush=True)
                 extra.append((seed, ours_r, fd))
     print(f"\n{env}, {steps} env steps, torch threads {torch.get_num_threads()}")
-    print("| seed | tdrl steps/s | SB3 steps/s | ratio | tdrl eval return | SB3 eval return |")
+    print("| seed | tdrl steps/s (per CPU s) | SB3 steps/s (per CPU s) | ratio wall (CPU) "
+          "| tdrl eval return | SB3 eval return |")
     print("|---|---|---|---|---|---|")
     for seed, a, b in rows:
-        print(f"| {seed} | {a['sps']:.0f} | {b['sps']:.0f} | {a['sps'] / b['sps']:.2f}× | "
-              f"{a['return']:.1f} | {b['return']:.1f} |")
+        print(f"| {seed} | {a['sps']:.0f} ({a['cpu_sps']:.0f}) | {b['sps']:.0f} "
+              f"({b['cpu_sps']:.0f}) | {a['sps'] / b['sps']:.2f}× "
+              f"({a['cpu_sps'] / b['cpu_sps']:.2f}×) | {a['return']:.1f} | {b['return']:.1f} |")
     ratio = np.mean([a["sps"] / b["sps"] for _, a, b in rows])
-    print(f"mean speed ratio tdrl/SB3: {ratio:.2f}×")
+    cpu_ratio = np.mean([a["cpu_sps"] / b["cpu_sps"] for _, a, b in rows])
+    print(f"mean speed ratio tdrl/SB3: {ratio:.2f}× wall clock, {cpu_ratio:.2f}× per CPU second")
     if extra:
         ratio = np.mean([a["sps"] / b["sps"] for _, a, b in extra])
         print(f"mean speed ratio tdrl/(SB3 with flush-denormal): {ratio:.2f}× "

@@ -387,7 +387,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
     metrics: dict[str, Any] = {}
     explore_steps = cfg.exploration_fraction * cfg.total_steps
     last_log, last_ckpt, last_eval = step, step, step
-    t0, step0 = time.perf_counter(), step
+    t0, cpu0, step0 = time.perf_counter(), time.process_time(), step
     summary: dict[str, Any] = {}
     while step < cfg.total_steps:
         eps = linear_schedule(cfg.eps_start, cfg.eps_end, explore_steps, step)
@@ -434,11 +434,12 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
     progress.close()
     envs.close()
     sps = (step - step0) / (time.perf_counter() - t0)
+    cpu_sps = (step - step0) / max(time.process_time() - cpu0, 1e-9)  # steps per CPU second
     run.save_checkpoint(step, _state(cfg, q_net, target_net, optimizer, memory, sampler, updates,
                                      rng, obs_shape, n_actions))
     if cfg.eval_episodes and (not cfg.eval_every or last_eval != step):
         summary = _evaluate(cfg, run, q_net, device, step)
-    return {"steps": step, "updates": updates, "sps": sps, **summary}
+    return {"steps": step, "updates": updates, "sps": sps, "cpu_sps": cpu_sps, **summary}
 
 
 def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
