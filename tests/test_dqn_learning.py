@@ -95,3 +95,11 @@ def test_cartpole_reaches_500_within_50k_steps(tmp_path, seed):
     rows = list(csv.DictReader((result.run_dir / "metrics.csv").open()))
     best = max(float(r["eval/return_mean"]) for r in rows if r.get("eval/return_mean"))
     assert best == 500.0
+
+
+def test_resume_without_saved_buffer_refills_before_updating(tmp_path):
+    run = _train(tmp_path, "nobuf", total_steps=600, save_buffer=False, eval_episodes=0)
+    assert run.summary["updates"] == 300
+    resumed = tdrl.train(resume=run.run_dir, progress=False, verbose=False, total_steps=1_000)
+    # steps 601..900 refill D (learning_starts = 300), then 100 updates
+    assert resumed.summary["updates"] == 300 + 100

@@ -373,6 +373,9 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
         updates = int(state["updates"])
         set_rng_state(rng, state["rng"])
         torch.set_rng_state(state["torch_rng"])
+    # D starts empty without a saved buffer: refill it for learning_starts steps before updates
+    learn_from = cfg.learning_starts if state is None or "memory" in state else (
+        run.start_step + max(cfg.learning_starts, cfg.batch_size))
     # a resumed run restarts its envs: pending episodes end there as truncations
     obs, _ = envs.reset(seed=int(rng.integers(2**31)) if state else cfg.seed)
     envs.action_space.seed(int(rng.integers(2**31)))
@@ -404,7 +407,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
         scores += game_scores(infos)
 
         rounds = step // cfg.train_freq - prev // cfg.train_freq
-        if step > cfg.learning_starts and rounds > 0:
+        if step > learn_from and rounds > 0:
             if isinstance(sampler, PrioritizedSampler):
                 sampler.beta = linear_schedule(cfg.per_beta_start, 1.0, cfg.total_steps, step)
             metrics = _train_round(q_net, target_net, optimizer, sampler, cfg,
