@@ -1,0 +1,422 @@
+"""Plumbing shared by the on-policy algorithms (VPG, PPO): policies, rollouts, return estimators.
+
+What lives here is what both algorithms need identically: the policy modules (categorical for
+Discrete actions, diagonal Gaussian for Box), running observation/return normalisers, the
+rollout collector on SAME_STEP vector envs, and the per-timestep estimators Ψ_t of the lecture
+(R(τ), reward-to-go, GAE advantages). The losses built from them stay in `algos/vpg.py` and
+`algos/ppo.py`.
+
+Shapes: rollouts are time-major, (T, N, ...) with T steps of N sub-envs. `episode_end[t, i]` is 1
+when sub-env i's episode ended at step t (terminated or truncated); with SAME_STEP autoreset the
+observation stored at t + 1 then already belongs to the next episode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from tdrl.envs.vector import finished_episodes, real_next_obs
+from tdrl.errors import UserError
+from tdrl.nets import mlp
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+# ---- policies ----------------------------------------------------------------------------
+
+
+def diag_gaussian_log_prob(act: torch.Tensor, mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log π(a|s) = −½ (Σ_i ((a_i − μ_i)² / σ_i² + 2 log σ_i) + k log 2π)   (lecture), shape (B,)."""
+    k = act.shape[-1]
+    z2 = ((act - mu) * torch.exp(-log_std)) ** 2  # (a − μ)² / σ², computed without dividing by σ²
+    return -0.5 * ((z2 + 2.0 * log_std).sum(-1) + k * LOG_2PI)
+
+
+class StochasticPolicy(Protocol):
+    """What the on-policy algorithms ask of a policy π_θ(a|s)."""
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """(a ~ π(·|s), log π(a|s)) for a batch of observations."""
+        ...
+
+    def log_prob_entropy(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(log π(a|s), H[π(·|s)]), both (B,)."""
+        ...
+
+    def mode(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic action used for evaluation (argmax / mean)."""
+        ...
+
+
+class CategoricalPolicy(nn.Module):
+    """π_θ(a|s) = softmax(logits_θ(s))_a for Discrete action spaces."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...],
+                 activation: str = "tanh"):
+        super().__init__()
+        self.logits_net = mlp([obs_dim, *hidden, n_actions], ACTIVATIONS[activation])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.log_softmax(self.logits_net(obs), dim=-1)  # (B, A) normalised log-probs
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        logp_all = self(obs)
+        act = torch.multinomial(logp_all.exp(), 1, generator=generator)  # (B, 1)
+        return act.squeeze(-1), logp_all.gather(-1, act).squeeze(-1)
+
+    def log_prob_entropy(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logp_all = self(obs)
+        logp = logp_all.gather(-1, act.long().unsqueeze(-1)).squeeze(-1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1)
+        return logp, entropy
+
+    def mode(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.logits_net(obs).argmax(-1)
+
+
+class GaussianPolicy(nn.Module):
+    """π_θ(a|s) = N(μ_θ(s), diag σ²) with a state-independent, learned log σ (Box actions)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                 activation: str = "tanh", log_std_init: float = 0.0):
+        super().__init__()
+        self.mu_net = mlp([obs_dim, *hidden, act_dim], ACTIVATIONS[activation])
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mu_net(obs)
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        mu = self.mu_net(obs)
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+        act = mu + self.log_std.exp() * eps  # unclipped: the env sees a clipped copy
+        return act, diag_gaussian_log_prob(act, mu, self.log_std)
+
+    def log_prob_entropy(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu = self.mu_net(obs)
+        # H = Σ_i (log σ_i + ½ log 2πe), the same for every state
+        entropy = (self.log_std + 0.5 * (LOG_2PI + 1.0)).sum().expand(mu.shape[0])
+        return diag_gaussian_log_prob(act, mu, self.log_std), entropy
+
+    def mode(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mu_net(obs)
+
+
+def orthogonal_init(module: nn.Module, head_gain: float) -> None:
+    """Orthogonal weights (gain √2, last layer `head_gain`), zero biases (Engstrom et al. 2020)."""
+    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        nn.init.orthogonal_(layer.weight, gain=head_gain if i == len(linears) - 1 else math.sqrt(2))
+        nn.init.zeros_(layer.bias)
+
+
+class SpaceInfo(NamedTuple):
+    """What a checkpoint must remember about the env to rebuild the policy without it."""
+
+    obs_dim: int
+    discrete: bool
+    act_dim: int  # number of actions (Discrete) or action dimensions (Box)
+    low: list[float]
+    high: list[float]
+
+
+def space_info(obs_space: gym.Space, act_space: gym.Space, env_id: str) -> SpaceInfo:
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise UserError(f"on-policy algorithms here need flat Box observations; '{env_id}' has "
+                        f"{obs_space}: flatten it with a wrapper or use dqn for images")
+    if isinstance(act_space, gym.spaces.Discrete):
+        return SpaceInfo(int(obs_space.shape[0]), True, int(act_space.n), [], [])
+    if isinstance(act_space, gym.spaces.Box) and len(act_space.shape) == 1:
+        return SpaceInfo(int(obs_space.shape[0]), False, int(act_space.shape[0]),
+                         [float(x) for x in act_space.low], [float(x) for x in act_space.high])
+    raise UserError(f"'{env_id}' has action space {act_space}; vpg/ppo support Discrete and flat "
+                    f"Box actions: use dqn or sac for others")
+
+
+def make_policy(info: SpaceInfo, hidden: tuple[int, ...], activation: str,
+                log_std_init: float = 0.0, ortho_init: bool = True) -> nn.Module:
+    policy: nn.Module
+    if info.discrete:
+        policy = CategoricalPolicy(info.obs_dim, info.act_dim, hidden, activation)
+    else:
+        policy = GaussianPolicy(info.obs_dim, info.act_dim, hidden, activation, log_std_init)
+    if ortho_init:
+        orthogonal_init(policy, head_gain=0.01)  # near-uniform / near-μ=0 start
+    return policy
+
+
+def make_value(obs_dim: int, hidden: tuple[int, ...], activation: str,
+               ortho_init: bool = True) -> nn.Module:
+    """V_φ(s): an MLP with a scalar head."""
+    value = mlp([obs_dim, *hidden, 1], ACTIVATIONS[activation])
+    if ortho_init:
+        orthogonal_init(value, head_gain=1.0)
+    return value
+
+
+# ---- normalisation -----------------------------------------------------------------------
+
+
+class RunningMeanStd:
+    """Mean and variance of a stream, merged batch by batch (Chan et al.'s parallel formula)."""
+
+    def __init__(self, shape: tuple[int, ...] = ()):
+        self.mean = np.zeros(shape, np.float64)
+        self.var = np.ones(shape, np.float64)
+        self.count = 1e-4  # a tiny prior count keeps the first merge well defined
+
+    def update(self, x: np.ndarray) -> None:
+        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+        delta, total = batch_mean - self.mean, self.count + n
+        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        self.mean = self.mean + delta * n / total
+        self.var, self.count = m2 / total, total
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": float(self.count)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.mean = np.asarray(state["mean"], np.float64)
+        self.var = np.asarray(state["var"], np.float64)
+        self.count = float(state["count"])
+
+
+def normalize_obs(obs: np.ndarray, rms: RunningMeanStd | None, clip: float = 10.0) -> np.ndarray:
+    if rms is None:
+        return obs.astype(np.float32, copy=False)
+    return np.clip((obs - rms.mean) / np.sqrt(rms.var + 1e-8), -clip, clip).astype(np.float32)
+
+
+# ---- return estimators Ψ_t ---------------------------------------------------------------
+
+
+def reward_to_go(rew: torch.Tensor, episode_end: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
+    """R̂_t = Σ_{t' ≥ t, same episode} γ^{t'−t} r_{t'}; (T, N) -> (T, N).
+
+    The sum stops at the episode's end; a tail still running at the rollout's end sums only
+    the rewards seen so far (callers either mask such tails out or bootstrap them).
+    """
+    out = torch.empty_like(rew)
+    running = torch.zeros_like(rew[0])
+    for t in range(rew.shape[0] - 1, -1, -1):
+        running = rew[t] + gamma * (1.0 - episode_end[t]) * running
+        out[t] = running
+    return out
+
+
+def episode_return(rew: torch.Tensor, episode_end: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
+    """R(τ) = Σ_t γ^t r_t of the episode each step belongs to, broadcast to all its steps."""
+    rtg = reward_to_go(rew, episode_end, gamma)
+    out = torch.empty_like(rew)
+    out[0] = rtg[0]  # a rollout starts an episode (the complete-episode collector resets)
+    for t in range(1, rew.shape[0]):
+        starts = episode_end[t - 1]  # the previous step ended an episode: a new one starts here
+        out[t] = starts * rtg[t] + (1.0 - starts) * out[t - 1]
+    return out
+
+
+def next_state_values(values: torch.Tensor, last_values: torch.Tensor, terminated: torch.Tensor,
+                      truncated: torch.Tensor, final_values: torch.Tensor) -> torch.Tensor:
+    """V(s_{t+1}) for every step, as a target should see it; (T, N).
+
+    0 after a termination; V(true final obs) after a truncation (info["final_obs"], since the
+    stored next observation is already the reset one); V(s_T) of the observation after the
+    rollout at its last step; otherwise the value stored for the next step.
+    """
+    nxt = torch.cat([values[1:], last_values.unsqueeze(0)], 0)
+    nxt = torch.where(truncated.bool(), final_values, nxt)  # truncation still bootstraps
+    return nxt * (1.0 - terminated)  # termination does not
+
+
+def gae(rew: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
+        episode_end: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
+    """GAE(γ, λ) advantages Â_t = Σ_l (γλ)^l δ_{t+l}, δ_t = r_t + γ V(s_{t+1}) − V(s_t).
+
+    The sum stops at an episode's end (its δ already holds the right bootstrap, see
+    `next_state_values`). λ = 1 gives Monte-Carlo returns minus V; λ = 0 the one-step TD error.
+    """
+    delta = rew + gamma * next_values - values  # (T, N)
+    adv = torch.empty_like(rew)
+    running = torch.zeros_like(rew[0])
+    for t in range(rew.shape[0] - 1, -1, -1):
+        running = delta[t] + gamma * lam * (1.0 - episode_end[t]) * running
+        adv[t] = running
+    return adv
+
+
+def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    return (x - x.mean()) / (x.std() + eps)
+
+
+# ---- rollouts ----------------------------------------------------------------------------
+
+
+class Rollout(NamedTuple):
+    """One batch of on-policy experience, time-major."""
+
+    obs: torch.Tensor  # (T, N, obs_dim), normalised as the policy saw it
+    act: torch.Tensor  # (T, N) int64 or (T, N, act_dim) unclipped samples
+    logp: torch.Tensor  # (T, N) log π_θold(a|s) at collection time
+    values: torch.Tensor  # (T, N) V(s_t) at collection time (0 without a critic)
+    rew: torch.Tensor  # (T, N) reward (scaled when return normalisation is on)
+    terminated: torch.Tensor  # (T, N) 1.0: s_{t+1} is terminal
+    truncated: torch.Tensor  # (T, N) 1.0: time limit hit at t (and not terminated)
+    final_values: torch.Tensor  # (T, N) V(true final obs) where truncated, else 0
+    last_values: torch.Tensor  # (N,) V(s_T) of the observation after the rollout
+    mask: torch.Tensor  # (T, N) 1.0 for steps that belong to the batch
+
+    @property
+    def episode_end(self) -> torch.Tensor:
+        return torch.maximum(self.terminated, self.truncated)
+
+
+class Collector:
+    """Steps N SAME_STEP sub-envs with the current policy and records `Rollout`s.
+
+    Two modes, chosen per call:
+    - fixed length (`complete_episodes=False`): exactly T steps per sub-env; episodes cut by
+      the rollout's end continue in the next rollout and are bootstrapped with V(s_T).
+    - complete episodes (`complete_episodes=True`): every sub-env is reset (seeded) at the
+      start, runs at least T steps and then until its current episode ends; steps after that
+      (the start of an episode we will not finish) are masked out. No episode is cut, so
+      R(τ) and reward-to-go need no value function — at the price of the masked steps.
+    """
+
+    def __init__(self, envs: gym.vector.VectorEnv, info: SpaceInfo, seed: int,
+                 normalize_observations: bool, normalize_returns: bool, gamma: float):
+        self.envs, self.info, self.seed, self.gamma = envs, info, seed, gamma
+        self.num_envs = envs.num_envs
+        self.obs_rms = RunningMeanStd((info.obs_dim,)) if normalize_observations else None
+        self.ret_rms = RunningMeanStd(()) if normalize_returns else None
+        self.discounted = np.zeros(self.num_envs)  # running Σ γ^k r per sub-env, for ret_rms
+        self.low = np.asarray(info.low, np.float32)
+        self.high = np.asarray(info.high, np.float32)
+        self.raw_obs: np.ndarray | None = None
+        self.episodes: list[tuple[float, int]] = []  # finished (return, length) since last read
+
+    def reset(self, reset_index: int) -> None:
+        # one seed per reset index makes a complete-episode run replay exactly after resume
+        seed = int(np.random.SeedSequence([self.seed, 0, reset_index]).generate_state(1)[0])
+        self.raw_obs, _ = self.envs.reset(seed=seed)
+        self.discounted[:] = 0.0
+
+    def observe(self, raw: np.ndarray, update: bool) -> torch.Tensor:
+        if update and self.obs_rms is not None:
+            self.obs_rms.update(raw)
+        return torch.from_numpy(normalize_obs(raw, self.obs_rms))
+
+    def env_action(self, act: torch.Tensor) -> np.ndarray:
+        a = act.numpy()
+        return a if self.info.discrete else np.clip(a, self.low, self.high)
+
+    def scale_rewards(self, rew: np.ndarray, ended: np.ndarray) -> np.ndarray:
+        """r / std(discounted return) when return normalisation is on (reward scaling)."""
+        if self.ret_rms is None:
+            return rew
+        self.discounted = self.discounted * self.gamma + rew
+        self.ret_rms.update(self.discounted)
+        self.discounted[ended] = 0.0
+        return rew / np.sqrt(self.ret_rms.var + 1e-8)
+
+    @torch.no_grad()
+    def collect(self, policy: Any, value: nn.Module | None, steps: int, generator: torch.Generator,
+                complete_episodes: bool, max_factor: int = 4) -> Rollout:
+        """`steps` per sub-env (fixed) or ≥ `steps` until each sub-env's episode ends (complete)."""
+        assert self.raw_obs is not None, "call reset() first"
+        n = self.num_envs
+        active = np.ones(n, dtype=bool)
+        cols: dict[str, list[Any]] = {k: [] for k in Rollout._fields if k != "last_values"}
+        obs = self.observe(self.raw_obs, update=True)
+        t = 0
+        while True:
+            act, logp = policy.sample(obs, generator)
+            v = value(obs).squeeze(-1) if value is not None else torch.zeros(n)
+            raw_next, rew, term, trunc, infos = self.envs.step(self.env_action(act))
+            trunc = trunc & ~term
+            ended = term | trunc
+            final_v = torch.zeros(n)
+            if value is not None and trunc.any():
+                idx = np.flatnonzero(trunc)
+                real = real_next_obs(raw_next, infos)[idx]
+                final_v[idx] = value(torch.from_numpy(normalize_obs(real, self.obs_rms))).squeeze(-1)
+            mask = active.copy()
+            self.episodes += [ep for ep, i in zip(finished_episodes(infos), np.flatnonzero(
+                infos.get("_episode", np.zeros(n, bool))), strict=True) if mask[i]]
+            scaled = self.scale_rewards(np.asarray(rew, np.float64), ended)
+            for key, val in (("obs", obs), ("act", act), ("logp", logp), ("values", v),
+                             ("rew", torch.from_numpy(scaled.astype(np.float32))),
+                             ("terminated", torch.from_numpy(term.astype(np.float32))),
+                             ("truncated", torch.from_numpy(trunc.astype(np.float32))),
+                             ("final_values", final_v),
+                             ("mask", torch.from_numpy(mask.astype(np.float32)))):
+                cols[key].append(val)
+            t += 1
+            self.raw_obs = raw_next
+            obs = self.observe(raw_next, update=True)
+            if not complete_episodes:
+                if t >= steps:
+                    break
+                continue
+            active &= ~(ended & (t >= steps))  # this sub-env's last kept episode just ended
+            if not active.any():
+                break
+            if t >= max_factor * steps:  # an episode that never ends cannot be used whole
+                break
+        last_v = value(obs).squeeze(-1) if value is not None else torch.zeros(n)
+        stacked = {k: torch.stack(v) for k, v in cols.items()}
+        if complete_episodes:
+            stacked["mask"] = stacked["mask"] * _complete_mask(stacked)
+        return Rollout(last_values=last_v, **stacked)
+
+    def pop_episodes(self) -> list[tuple[float, int]]:
+        out, self.episodes = self.episodes, []
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"obs_rms": self.obs_rms.state_dict() if self.obs_rms else None,
+                "ret_rms": self.ret_rms.state_dict() if self.ret_rms else None}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if self.obs_rms is not None and state.get("obs_rms"):
+            self.obs_rms.load_state_dict(state["obs_rms"])
+        if self.ret_rms is not None and state.get("ret_rms"):
+            self.ret_rms.load_state_dict(state["ret_rms"])
+
+
+def _complete_mask(cols: dict[str, torch.Tensor]) -> torch.Tensor:
+    """1 up to each sub-env's last episode end, 0 after it (an unfinished tail is never used)."""
+    ended = torch.maximum(cols["terminated"], cols["truncated"])  # (T, N)
+    # steps at or before the last end: the number of ends from t onwards is > 0
+    ends_from_t = torch.flip(torch.cumsum(torch.flip(ended, [0]), 0), [0])
+    return (ends_from_t > 0).float()
+
+
+def deterministic_policy(policy: nn.Module, info: SpaceInfo,
+                         obs_rms: RunningMeanStd | None) -> Callable[[Any], Any]:
+    """One observation -> the mode action (argmax / clipped mean), with frozen normalisation."""
+    low, high = np.asarray(info.low, np.float32), np.asarray(info.high, np.float32)
+
+    @torch.no_grad()
+    def act(obs: Any) -> Any:
+        x = torch.from_numpy(normalize_obs(np.asarray(obs, np.float64)[None], obs_rms))
+        a = policy.mode(x)[0].numpy()
+        return int(a) if info.discrete else np.clip(a, low, high)
+
+    return act
+
+
+def rms_from_state(state: dict[str, Any] | None) -> RunningMeanStd | None:
+    if not state:
+        return None
+    rms = RunningMeanStd()
+    rms.load_state_dict({k: (v.numpy() if isinstance(v, torch.Tensor) else v)
+                         for k, v in state.items()})
+    return rms
