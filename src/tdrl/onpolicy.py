@@ -28,13 +28,15 @@ from tdrl.nets import mlp
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 LOG_2PI = math.log(2.0 * math.pi)
+Tensor = torch.Tensor
+Pair = tuple[torch.Tensor, torch.Tensor]
 
 
 # ---- policies ----------------------------------------------------------------------------
 
 
-def diag_gaussian_log_prob(act: torch.Tensor, mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
-    """log π(a|s) = −½ (Σ_i ((a_i − μ_i)² / σ_i² + 2 log σ_i) + k log 2π)   (lecture), shape (B,)."""
+def diag_gaussian_log_prob(act: Tensor, mu: Tensor, log_std: Tensor) -> Tensor:
+    """log π(a|s) = −½ (Σ_i ((a_i − μ_i)² / σ_i² + 2 log σ_i) + k log 2π) (lecture); (B,)."""
     k = act.shape[-1]
     z2 = ((act - mu) * torch.exp(-log_std)) ** 2  # (a − μ)² / σ², computed without dividing by σ²
     return -0.5 * ((z2 + 2.0 * log_std).sum(-1) + k * LOG_2PI)
@@ -43,11 +45,11 @@ def diag_gaussian_log_prob(act: torch.Tensor, mu: torch.Tensor, log_std: torch.T
 class StochasticPolicy(Protocol):
     """What the on-policy algorithms ask of a policy π_θ(a|s)."""
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs: Tensor, generator: torch.Generator) -> Pair:
         """(a ~ π(·|s), log π(a|s)) for a batch of observations."""
         ...
 
-    def log_prob_entropy(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         """(log π(a|s), H[π(·|s)]), both (B,)."""
         ...
 
@@ -67,12 +69,12 @@ class CategoricalPolicy(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.log_softmax(self.logits_net(obs), dim=-1)  # (B, A) normalised log-probs
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs: Tensor, generator: torch.Generator) -> Pair:
         logp_all = self(obs)
         act = torch.multinomial(logp_all.exp(), 1, generator=generator)  # (B, 1)
         return act.squeeze(-1), logp_all.gather(-1, act).squeeze(-1)
 
-    def log_prob_entropy(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         logp_all = self(obs)
         logp = logp_all.gather(-1, act.long().unsqueeze(-1)).squeeze(-1)
         entropy = -(logp_all.exp() * logp_all).sum(-1)
@@ -94,13 +96,13 @@ class GaussianPolicy(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.mu_net(obs)
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs: Tensor, generator: torch.Generator) -> Pair:
         mu = self.mu_net(obs)
         eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
         act = mu + self.log_std.exp() * eps  # unclipped: the env sees a clipped copy
         return act, diag_gaussian_log_prob(act, mu, self.log_std)
 
-    def log_prob_entropy(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         mu = self.mu_net(obs)
         # H = Σ_i (log σ_i + ½ log 2πe), the same for every state
         entropy = (self.log_std + 0.5 * (LOG_2PI + 1.0)).sum().expand(mu.shape[0])
@@ -212,7 +214,7 @@ def reward_to_go(rew: torch.Tensor, episode_end: torch.Tensor, gamma: float = 1.
     return out
 
 
-def episode_return(rew: torch.Tensor, episode_end: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
+def episode_return(rew: Tensor, episode_end: Tensor, gamma: float = 1.0) -> Tensor:
     """R(τ) = Σ_t γ^t r_t of the episode each step belongs to, broadcast to all its steps."""
     rtg = reward_to_go(rew, episode_end, gamma)
     out = torch.empty_like(rew)
@@ -345,8 +347,8 @@ class Collector:
             final_v = torch.zeros(n)
             if value is not None and trunc.any():
                 idx = np.flatnonzero(trunc)
-                real = real_next_obs(raw_next, infos)[idx]
-                final_v[idx] = value(torch.from_numpy(normalize_obs(real, self.obs_rms))).squeeze(-1)
+                real = normalize_obs(real_next_obs(raw_next, infos)[idx], self.obs_rms)
+                final_v[idx] = value(torch.from_numpy(real)).squeeze(-1)
             mask = active.copy()
             self.episodes += [ep for ep, i in zip(finished_episodes(infos), np.flatnonzero(
                 infos.get("_episode", np.zeros(n, bool))), strict=True) if mask[i]]

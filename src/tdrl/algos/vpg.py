@@ -28,9 +28,20 @@ from tdrl.envs import make_env
 from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy, evaluate_policy
-from tdrl.onpolicy import (Collector, Rollout, deterministic_policy, episode_return, gae,
-                           make_policy, make_value, next_state_values, normalize,
-                           reward_to_go, rms_from_state, space_info)
+from tdrl.onpolicy import (
+    Collector,
+    Rollout,
+    deterministic_policy,
+    episode_return,
+    gae,
+    make_policy,
+    make_value,
+    next_state_values,
+    normalize,
+    reward_to_go,
+    rms_from_state,
+    space_info,
+)
 from tdrl.run import Run
 from tdrl.utils import seed_everything
 
