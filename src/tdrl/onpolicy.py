@@ -186,7 +186,7 @@ class RunningMeanStd:
         return {"mean": self.mean.copy(), "var": self.var.copy(), "count": float(self.count)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.mean = np.asarray(state["mean"], np.float64)
+        self.mean = np.asarray(state["mean"], np.float64)  # tensors after a checkpoint load
         self.var = np.asarray(state["var"], np.float64)
         self.count = float(state["count"])
 

@@ -204,7 +204,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
         pi_opt.load_state_dict(s["pi_opt"])
         vf_opt.load_state_dict(s["vf_opt"])
         gen.set_state(s["generator"])
-        collector.load_state_dict(_numpy_state(s["collector"]))
+        collector.load_state_dict(s["collector"])
         iteration = s["iteration"]
 
     def state() -> dict[str, Any]:
@@ -265,11 +265,6 @@ def _evaluate(cfg: Config, run: Run, step: int, policy: torch.nn.Module, info: A
     run.log(step, {"eval/return_mean": result["return_mean"],
                    "eval/return_std": result["return_std"]})
     return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}
-
-
-def _numpy_state(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: ({kk: (vv.numpy() if isinstance(vv, torch.Tensor) else vv) for kk, vv in v.items()}
-                if isinstance(v, dict) else v) for k, v in state.items()}
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
