@@ -13,7 +13,12 @@ from tdrl.envs.vector import make_vec_env
 from tdrl.onpolicy import Collector, make_policy, next_state_values, space_info
 
 
-class TwoArmedBandit(gym.Env):
+class _Env(gym.Env):
+    def __init__(self, render_mode: str | None = None):
+        self.render_mode = render_mode
+
+
+class TwoArmedBandit(_Env):
     """One step per episode; arm a pays N(MEANS[a], 1). The observation is a constant 1."""
 
     MEANS = (1.0, 2.0)
@@ -29,7 +34,7 @@ class TwoArmedBandit(gym.Env):
         return np.ones(1, np.float32), reward, True, False, {}
 
 
-class Sign(gym.Env):
+class Sign(_Env):
     """Observe ±1, pay 1 for action 1 on +1 and action 0 on −1; 8 steps per episode (opt. 8)."""
 
     LENGTH = 8
@@ -51,7 +56,7 @@ class Sign(gym.Env):
         return self._draw(), reward, self.t >= self.LENGTH, False, {}
 
 
-class Target(gym.Env):
+class Target(_Env):
     """Observe x ~ U(−1, 1), act a ∈ [−2, 2], pay −(a − x)²; 4 steps (optimum 0)."""
 
     observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -72,7 +77,7 @@ class Target(gym.Env):
         return self._draw(), reward, self.t >= 4, False, {}
 
 
-class Counter(gym.Env):
+class Counter(_Env):
     """obs = [t]; reward 1 every step; never terminates (a TimeLimit of 3 truncates it)."""
 
     observation_space = gym.spaces.Box(0.0, np.inf, (1,), np.float32)
