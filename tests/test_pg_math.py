@@ -100,6 +100,18 @@ def test_categorical_log_prob_and_entropy() -> None:
     torch.testing.assert_close(entropy, torch.full((3,), h))
 
 
+def test_categorical_sampling_frequencies_match_probabilities() -> None:
+    policy = CategoricalPolicy(1, 3, (), "tanh")
+    probs = torch.tensor([0.2, 0.3, 0.5])
+    with torch.no_grad():
+        policy.logits_net[0].weight.zero_()
+        policy.logits_net[0].bias.copy_(probs.log())
+    act, logp = policy.sample(torch.ones(40_000, 1), torch.Generator().manual_seed(0))
+    freq = torch.bincount(act, minlength=3).float() / len(act)
+    assert (freq - probs).abs().max() < 0.01  # 4 standard errors ≈ 0.01
+    torch.testing.assert_close(logp, probs.log()[act])
+
+
 @pytest.mark.parametrize("estimator", ["return", "reward_to_go", "advantage"])
 def test_estimator_is_unbiased_on_a_two_armed_bandit(estimator: str) -> None:
     """E[ĝ] = ∇_θ J with J = Σ_a π_a μ_a, so ∇_logits J = π ⊙ (μ − J) (softmax policy)."""

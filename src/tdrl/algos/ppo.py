@@ -26,6 +26,7 @@ from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.onpolicy import (
     Collector,
     SpaceInfo,
+    clip_grad_norm,
     deterministic_policy,
     gae,
     make_policy,
@@ -58,7 +59,7 @@ def value_loss(v: torch.Tensor, v_old: torch.Tensor, ret: torch.Tensor,
     return 0.5 * err.mean()
 
 
-def ppo_loss(cfg: Config, policy: torch.nn.Module, value: torch.nn.Module, obs: torch.Tensor,
+def ppo_loss(cfg: Config, policy: Any, value: torch.nn.Module, obs: torch.Tensor,
              act: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor, ret: torch.Tensor,
              v_old: torch.Tensor, clip: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """−(L^CLIP − c_1 L^VF + c_2 H) on one minibatch, and its detached parts."""
@@ -68,13 +69,9 @@ def ppo_loss(cfg: Config, policy: torch.nn.Module, value: torch.nn.Module, obs: 
     pi_loss = clipped_surrogate_loss(logp, logp_old, adv, clip)
     v_loss = value_loss(value(obs).squeeze(-1), v_old, ret, cfg.clip_range_vf)
     loss = pi_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy.mean()
-    with torch.no_grad():
-        log_ratio = logp - logp_old
-        info = {"loss/policy": pi_loss, "loss/value": v_loss, "train/entropy": entropy.mean(),
-                # KL(old‖new) ≈ E[(ρ − 1) − log ρ], an unbiased, non-negative estimator
-                "debug/approx_kl": ((log_ratio.exp() - 1.0) - log_ratio).mean(),
-                "debug/clip_fraction": ((log_ratio.exp() - 1.0).abs() > clip).float().mean()}
-    return loss, {k: v.detach() for k, v in info.items()}
+    info = {"loss/policy": pi_loss.detach(), "loss/value": v_loss.detach(),
+            "train/entropy": entropy.detach().mean()}
+    return loss, info
 
 
 # ---- config ------------------------------------------------------------------------------
@@ -189,10 +186,15 @@ def update(cfg: Config, ro: Any, policy: torch.nn.Module, value: torch.nn.Module
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.max_grad_norm is not None:
-                info["debug/grad_norm"] = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                info["debug/grad_norm"] = clip_grad_norm(params, cfg.max_grad_norm)
             opt.step()
             infos.append(info)
     metrics = {k: torch.stack([i[k] for i in infos]).mean() for k in infos[0]}
+    with torch.no_grad():  # how far the whole update moved π, on the whole batch
+        log_ratio = policy.log_prob_entropy(obs, act)[0] - logp_old
+        # KL(old‖new) ≈ E[(ρ − 1) − log ρ]: unbiased and non-negative (Schulman 2020)
+        metrics["debug/approx_kl"] = ((log_ratio.exp() - 1.0) - log_ratio).mean()
+        metrics["debug/clip_fraction"] = ((log_ratio.exp() - 1.0).abs() > clip).float().mean()
     # fraction of the return variance the critic explains (1: perfect, ≤ 0: useless)
     metrics["debug/explained_variance"] = 1.0 - (ret - v_old).var() / (ret.var() + 1e-8)
     return metrics
@@ -205,7 +207,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     policy = make_policy(info, cfg.hidden, cfg.activation, cfg.log_std_init, cfg.ortho_init)
     value = make_value(info.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init)
     params = [*policy.parameters(), *value.parameters()]
-    opt = torch.optim.Adam(params, lr=cfg.lr, eps=1e-5)
+    # fused: one kernel for all parameters instead of a dozen small ops per tensor
+    opt = torch.optim.Adam(params, lr=cfg.lr, eps=1e-5, fused=True)
     gen = torch.Generator().manual_seed(cfg.seed)
     collector = Collector(envs, info, cfg.seed, cfg.normalize_obs, cfg.normalize_reward, cfg.gamma)
 

@@ -31,6 +31,7 @@ from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.onpolicy import (
     Collector,
     Rollout,
+    clip_grad_norm,
     deterministic_policy,
     episode_return,
     gae,
@@ -165,7 +166,7 @@ def update(cfg: Config, ro: Rollout, policy: torch.nn.Module, value: torch.nn.Mo
     pi_loss = policy_gradient_loss(logp, psi)
     pi_opt.zero_grad(set_to_none=True)
     pi_loss.backward()
-    grad_norm = (torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+    grad_norm = (clip_grad_norm(list(policy.parameters()), cfg.max_grad_norm)
                  if cfg.max_grad_norm is not None else torch.zeros(()))
     pi_opt.step()
 
@@ -189,8 +190,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     info = space_info(envs.single_observation_space, envs.single_action_space, cfg.env)
     policy = make_policy(info, cfg.hidden, cfg.activation, cfg.log_std_init, cfg.ortho_init)
     value = make_value(info.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init)
-    pi_opt = torch.optim.Adam(policy.parameters(), lr=cfg.pi_lr)
-    vf_opt = torch.optim.Adam(value.parameters(), lr=cfg.vf_lr)
+    pi_opt = torch.optim.Adam(policy.parameters(), lr=cfg.pi_lr, fused=True)
+    vf_opt = torch.optim.Adam(value.parameters(), lr=cfg.vf_lr, fused=True)
     gen = torch.Generator().manual_seed(cfg.seed)
     collector = Collector(envs, info, cfg.seed, cfg.normalize_obs, cfg.normalize_reward, cfg.gamma)
     complete = cfg.estimator != "advantage"
