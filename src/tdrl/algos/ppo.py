@@ -25,6 +25,7 @@ from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.onpolicy import (
     Collector,
+    Rollout,
     SpaceInfo,
     clip_grad_norm,
     deterministic_policy,
@@ -164,7 +165,7 @@ class Config:
 # ---- training ----------------------------------------------------------------------------
 
 
-def update(cfg: Config, ro: Any, policy: torch.nn.Module, value: torch.nn.Module,
+def update(cfg: Config, ro: Rollout, policy: Any, value: torch.nn.Module,
            opt: torch.optim.Optimizer, params: list[torch.nn.Parameter], clip: float,
            gen: torch.Generator) -> dict[str, torch.Tensor]:
     """GAE on the rollout, then n_epochs of shuffled minibatch steps on the PPO loss."""
