@@ -170,7 +170,7 @@ def test_clipped_surrogate_by_hand() -> None:
 
 def test_value_loss_clipping_by_hand() -> None:
     v, v_old, ret = torch.tensor([2.0, 0.0]), torch.tensor([1.0, 1.0]), torch.tensor([3.0, 0.0])
-    # unclipped: ½ mean([1, 0]) = 0.25; clipped V = [1.2, 0.8]: errors [3.24, 0.64];
-    # max per sample = [3.24, 0.64] -> ½ mean = 0.97
-    torch.testing.assert_close(ppo.value_loss(v, v_old, ret, None), torch.tensor(0.25))
-    torch.testing.assert_close(ppo.value_loss(v, v_old, ret, 0.2), torch.tensor(0.97))
+    # unclipped: mean([1, 0]) = 0.5; clipped V = [1.2, 0.8]: errors [3.24, 0.64], both larger
+    # than the unclipped [1, 0], so max per sample = [3.24, 0.64] -> mean = 1.94
+    torch.testing.assert_close(ppo.value_loss(v, v_old, ret, None), torch.tensor(0.5))
+    torch.testing.assert_close(ppo.value_loss(v, v_old, ret, 0.2), torch.tensor(1.94))

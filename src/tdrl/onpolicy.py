@@ -347,31 +347,32 @@ class Collector:
         assert self.raw_obs is not None, "call reset() first"
         n = self.num_envs
         active = np.ones(n, dtype=bool)
-        cols: dict[str, list[Any]] = {k: [] for k in Rollout._fields if k != "last_values"}
+        tensors: dict[str, list[torch.Tensor]] = {"obs": [], "act": [], "logp": [], "values": []}
+        arrays: dict[str, list[np.ndarray]] = {"rew": [], "terminated": [], "truncated": [],
+                                               "final_values": [], "mask": []}
+        no_value = torch.zeros(n)
         obs = self.observe(self.raw_obs, update=True)
         t = 0
         while True:
             act, logp = policy.sample(obs, generator)
-            v = value(obs).squeeze(-1) if value is not None else torch.zeros(n)
+            v = value(obs).squeeze(-1) if value is not None else no_value
             raw_next, rew, term, trunc, infos = self.envs.step(self.env_action(act))
             trunc = trunc & ~term
             ended = term | trunc
-            final_v = torch.zeros(n)
+            final_v = np.zeros(n, np.float32)
             if value is not None and trunc.any():
                 idx = np.flatnonzero(trunc)
                 real = normalize_obs(real_next_obs(raw_next, infos)[idx], self.obs_rms)
-                final_v[idx] = value(torch.from_numpy(real)).squeeze(-1)
-            mask = active.copy()
-            self.episodes += [ep for ep, i in zip(finished_episodes(infos), np.flatnonzero(
-                infos.get("_episode", np.zeros(n, bool))), strict=True) if mask[i]]
-            scaled = self.scale_rewards(np.asarray(rew, np.float64), ended)
-            for key, val in (("obs", obs), ("act", act), ("logp", logp), ("values", v),
-                             ("rew", torch.from_numpy(scaled.astype(np.float32))),
-                             ("terminated", torch.from_numpy(term.astype(np.float32))),
-                             ("truncated", torch.from_numpy(trunc.astype(np.float32))),
-                             ("final_values", final_v),
-                             ("mask", torch.from_numpy(mask.astype(np.float32)))):
-                cols[key].append(val)
+                final_v[idx] = value(torch.from_numpy(real)).squeeze(-1).numpy()
+            if "_episode" in infos:  # only episodes that belong to the batch are reported
+                self.episodes += [ep for ep, i in zip(finished_episodes(infos), np.flatnonzero(
+                    infos["_episode"]), strict=True) if active[i]]
+            for key, tensor in (("obs", obs), ("act", act), ("logp", logp), ("values", v)):
+                tensors[key].append(tensor)
+            for key, array in (("rew", self.scale_rewards(np.asarray(rew, np.float64), ended)),
+                               ("terminated", term), ("truncated", trunc),
+                               ("final_values", final_v), ("mask", active.copy())):
+                arrays[key].append(array)
             t += 1
             self.raw_obs = raw_next
             obs = self.observe(raw_next, update=True)
@@ -384,8 +385,9 @@ class Collector:
                 break
             if t >= max_factor * steps:  # an episode that never ends cannot be used whole
                 break
-        last_v = value(obs).squeeze(-1) if value is not None else torch.zeros(n)
-        stacked = {k: torch.stack(v) for k, v in cols.items()}
+        last_v = value(obs).squeeze(-1) if value is not None else no_value
+        stacked = {k: torch.stack(v) for k, v in tensors.items()}
+        stacked |= {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in arrays.items()}
         if complete_episodes:
             stacked["mask"] = stacked["mask"] * _complete_mask(stacked)
         return Rollout(last_values=last_v, **stacked)

@@ -2,8 +2,8 @@
 
 Ratio:      ρ_t(θ) = π_θ(a_t|s_t) / π_θold(a_t|s_t) = exp(log π_θ − log π_θold)
 Surrogate:  L^CLIP(θ) = E_t[ min(ρ_t Â_t, clip(ρ_t, 1 − ε, 1 + ε) Â_t) ]            (eq. 7)
-Value:      L^VF(φ) = E_t[(V_φ(s_t) − R̂_t)²], R̂_t = Â_t + V_φold(s_t); optionally clipped
-            to V_old + clip(V − V_old, −ε_v, ε_v) and the larger of the two errors taken
+Value:      L^VF(φ) = E_t[(V_φ(s_t) − R̂_t)²], R̂_t = Â_t + V_φold(s_t) (no ½, as in eq. 9);
+            optionally clipped to V_old + clip(V − V_old, −ε_v, ε_v), the larger error taken
 Objective:  maximise L^CLIP − c_1 L^VF + c_2 H[π_θ](s_t)                              (eq. 9)
 Advantages: GAE(γ, λ) over fixed-length rollouts of N sub-envs; cut episodes bootstrap with
             V(s_T), time-limit truncations with V(true final observation)             (eq. 11)
@@ -52,12 +52,12 @@ def clipped_surrogate_loss(logp: torch.Tensor, logp_old: torch.Tensor, adv: torc
 
 def value_loss(v: torch.Tensor, v_old: torch.Tensor, ret: torch.Tensor,
                clip: float | None) -> torch.Tensor:
-    """½ mean (V − R̂)², or with clipping ½ mean max((V − R̂)², (V_old + clip(V − V_old) − R̂)²)."""
+    """L^VF = mean (V − R̂)² (eq. 9); clipped: mean max((V − R̂)², (V_old + clip(V − V_old) − R̂)²)."""
     err = (v - ret) ** 2
     if clip is not None:
         v_clipped = v_old + torch.clamp(v - v_old, -clip, clip)
         err = torch.max(err, (v_clipped - ret) ** 2)
-    return 0.5 * err.mean()
+    return err.mean()
 
 
 def ppo_loss(cfg: Config, policy: Any, value: torch.nn.Module, obs: torch.Tensor,
