@@ -7,12 +7,15 @@ For each env and seed the two libraries train back to back (interleaved, so a ne
 on a shared CPU hits both alike), each with one torch thread, from the rl-baselines3-zoo preset
 (tdrl's configs/ppo/<env>.yaml translated to SB3 arguments). Reported per run: env steps per
 second of `train` / `learn` (evaluation excluded) and the deterministic-policy return over the
-same 10 evaluation episodes (same reset seeds) after the same number of steps.
+same 10 evaluation episodes (same reset seeds) after the same number of steps. Both timers
+include building the envs and networks; tdrl's also includes its CSV/TensorBoard logging and
+the final checkpoint, SB3 runs with verbose=0 and no logger output.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import tempfile
 import time
@@ -45,6 +48,7 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
     from stable_baselines3.common.vec_env import VecNormalize
 
     cfg = tdrl.api.resolve_config("ppo", env_id)
+    t0 = time.perf_counter()  # like tdrl.train: envs and networks are built inside the timer
     envs = make_vec_env(env_id, n_envs=cfg.num_envs, seed=seed)
     if cfg.normalize_obs or cfg.normalize_reward:
         envs = VecNormalize(envs, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward,
@@ -65,7 +69,6 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
                     "net_arch": {"pi": list(cfg.hidden), "vf": list(cfg.hidden)},
                     "activation_fn": activation, "ortho_init": cfg.ortho_init,
                     "log_std_init": cfg.log_std_init})
-    t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     seconds = time.perf_counter() - t0
     norm = envs if isinstance(envs, VecNormalize) else None
@@ -90,8 +93,11 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("benchmarks/ppo_vs_sb3.json"))
     ns = p.parse_args()
     torch.set_num_threads(1)
-    # the first torch.optim.Adam imports torch._dynamo (~2 s): pay it before either timer runs
+    # one-time imports are no library's steps/s: the first torch.optim.Adam imports
+    # torch._dynamo (~2 s), tdrl's logger imports TensorBoard, SB3 its own modules
     torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))])
+    importlib.import_module("stable_baselines3")
+    importlib.import_module("torch.utils.tensorboard")
     rows = []
     for env_id, steps in zip(ns.envs, ns.steps, strict=True):
         for seed in ns.seeds:

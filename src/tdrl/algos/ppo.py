@@ -180,10 +180,11 @@ def update(cfg: Config, ro: Rollout, policy: Any, value: torch.nn.Module,
     infos: list[dict[str, torch.Tensor]] = []
     for _ in range(cfg.n_epochs):
         perm = torch.randperm(n, generator=gen)
+        # shuffle once per epoch; minibatches are then views, not gathers
+        data = [x[perm] for x in (obs, act, logp_old, adv, ret, v_old)]
         for start in range(0, n, cfg.batch_size):
-            mb = perm[start:start + cfg.batch_size]
-            loss, info = ppo_loss(cfg, policy, value, obs[mb], act[mb], logp_old[mb], adv[mb],
-                                  ret[mb], v_old[mb], clip)
+            mb = [x[start:start + cfg.batch_size] for x in data]
+            loss, info = ppo_loss(cfg, policy, value, *mb, clip)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.max_grad_norm is not None:
