@@ -38,8 +38,9 @@ Pair = tuple[torch.Tensor, torch.Tensor]
 def diag_gaussian_log_prob(act: Tensor, mu: Tensor, log_std: Tensor) -> Tensor:
     """log π(a|s) = −½ (Σ_i ((a_i − μ_i)² / σ_i² + 2 log σ_i) + k log 2π) (lecture); (B,)."""
     k = act.shape[-1]
-    z2 = ((act - mu) * torch.exp(-log_std)) ** 2  # (a − μ)² / σ², computed without dividing by σ²
-    return -0.5 * ((z2 + 2.0 * log_std).sum(-1) + k * LOG_2PI)
+    z = (act - mu) * torch.exp(-log_std)  # (a − μ) / σ, (B, k)
+    # Σ_i 2 log σ_i does not depend on the sample: summed once over k, not per row
+    return -0.5 * (z.square().sum(-1) + k * LOG_2PI) - log_std.sum()
 
 
 class StochasticPolicy(Protocol):
@@ -188,7 +189,9 @@ class RunningMeanStd:
         self.count = 1e-4  # a tiny prior count keeps the first merge well defined
 
     def update(self, x: np.ndarray) -> None:
-        batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+        n = x.shape[0]  # hand-written mean/var: np.var's Python overhead dominates at n = 1
+        batch_mean = x.sum(0) / n
+        batch_var = np.square(x - batch_mean).sum(0) / n
         delta, total = batch_mean - self.mean, self.count + n
         m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
         self.mean = self.mean + delta * n / total
