@@ -174,3 +174,20 @@ def test_value_loss_clipping_by_hand() -> None:
     # than the unclipped [1, 0], so max per sample = [3.24, 0.64] -> mean = 1.94
     torch.testing.assert_close(ppo.value_loss(v, v_old, ret, None), torch.tensor(0.5))
     torch.testing.assert_close(ppo.value_loss(v, v_old, ret, 0.2), torch.tensor(1.94))
+
+
+def test_ppo_loss_combines_the_terms_of_eq_9() -> None:
+    policy, value = CategoricalPolicy(2, 3, (8,), "tanh"), torch.nn.Linear(2, 1)
+    gen = torch.Generator().manual_seed(0)
+    obs, act = torch.randn(6, 2, generator=gen), torch.tensor([0, 1, 2, 0, 1, 2])
+    logp_old, adv = torch.randn(6, generator=gen) - 1.0, torch.randn(6, generator=gen)
+    ret, v_old = torch.randn(6, generator=gen), torch.randn(6, generator=gen)
+    for ent_coef in (0.0, 0.1):
+        cfg = ppo.Config(vf_coef=0.7, ent_coef=ent_coef, normalize_advantage=False)
+        loss, info = ppo.ppo_loss(cfg, policy, value, obs, act, logp_old, adv, ret, v_old, 0.2)
+        logp, entropy = policy.log_prob_entropy(obs, act)
+        expected = (ppo.clipped_surrogate_loss(logp, logp_old, adv, 0.2)
+                    + 0.7 * ppo.value_loss(value(obs).squeeze(-1), v_old, ret, None)
+                    - ent_coef * entropy.mean())
+        torch.testing.assert_close(loss, expected)
+        torch.testing.assert_close(info["train/entropy"], entropy.mean().detach())

@@ -69,7 +69,9 @@ def ppo_loss(cfg: Config, policy: Any, value: torch.nn.Module, obs: torch.Tensor
     logp, entropy = policy.log_prob_entropy(obs, act)
     pi_loss = clipped_surrogate_loss(logp, logp_old, adv, clip)
     v_loss = value_loss(value(obs).squeeze(-1), v_old, ret, cfg.clip_range_vf)
-    loss = pi_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy.mean()
+    loss = pi_loss + cfg.vf_coef * v_loss
+    if cfg.ent_coef:  # with c_2 = 0 the entropy term would only lengthen the backward pass
+        loss = loss - cfg.ent_coef * entropy.mean()
     info = {"loss/policy": pi_loss.detach(), "loss/value": v_loss.detach(),
             "train/entropy": entropy.detach().mean()}
     return loss, info
