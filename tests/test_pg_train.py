@@ -125,6 +125,8 @@ def test_config_errors_are_one_line_user_errors(tmp_path: Path) -> None:
         ppo.Config(n_steps=8, num_envs=1, batch_size=64)
     with pytest.raises(ConfigError, match="gamma"):
         vpg.Config(gamma=1.5)
+    with pytest.raises(ConfigError, match="device cpu"):
+        ppo.Config(device="cuda")
     with pytest.raises(UserError, match="flat Box observations"):
         tdrl.train("ppo", env="Blackjack-v1", run_dir=tmp_path / "x", **QUIET)
 

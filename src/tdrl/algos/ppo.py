@@ -131,7 +131,7 @@ class Config:
     log_std_init: float = 0.0
     """Initial log σ of the Gaussian policy (Box actions)."""
     device: str = "cpu"
-    """Torch device (small MLPs: cpu is fastest)."""
+    """cpu or auto (= cpu): small MLPs evaluated once per env step gain nothing from a GPU."""
     num_envs: int = 1
     """Parallel sub-envs (SAME_STEP autoreset)."""
     eval_episodes: int = 10
@@ -147,6 +147,9 @@ class Config:
 
     def __post_init__(self) -> None:
         check_run_settings(self)
+        if self.device.startswith("cuda"):
+            raise ConfigError("vpg/ppo run on the CPU (per-step inference on small MLPs); "
+                              "use --device cpu")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ConfigError("gamma and gae_lambda must be in [0, 1]; e.g. --gamma 0.99")
         if min(self.n_steps, self.batch_size, self.n_epochs) < 1:
