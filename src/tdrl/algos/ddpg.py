@@ -1,0 +1,185 @@
+"""Deep Deterministic Policy Gradient (Lillicrap et al. 2016), as the lecture's Algorithm 1.
+
+    line 4   a = clip(μ_θ(s) + ε, a_Low, a_High),  ε ~ N(0, σ)
+    line 12  y(r, s', d) = r + γ (1 − d) Q_φtarg(s', μ_θtarg(s'))
+    line 13  ∇_φ 1/|B| Σ (Q_φ(s, a) − y(r, s', d))²                       (MSBE, gradient descent)
+    line 14  ∇_θ 1/|B| Σ Q_φ(s, μ_θ(s))                                    (gradient ascent)
+    line 15  φ_targ ← ρ φ_targ + (1 − ρ) φ,   θ_targ ← ρ θ_targ + (1 − ρ) θ
+
+Actions live in [-1, 1] (tanh actor) and are rescaled to the env's bounds by the shared loop
+(`tdrl.offpolicy`), so clip(·, a_Low, a_High) is clamp(·, −1, 1) and σ is in units of half the
+action range. Exploration noise is Gaussian as in the lecture (the paper used Ornstein–Uhlenbeck).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from tdrl.buffers import Batch
+from tdrl.errors import ConfigError
+from tdrl.evaluation import Policy
+from tdrl.nets import polyak_update
+from tdrl.offpolicy import (QEnsemble, Spaces, adam, check_offpolicy_settings, deterministic_actor,
+                            frozen_copy, maybe_compile, tensor_policy, train_offpolicy)
+from tdrl.run import Run
+
+# ---- the math ----------------------------------------------------------------------------
+
+
+def ddpg_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
+                gamma: float) -> torch.Tensor:
+    """Line 12: y = r + γ (1 − d) Q_φtarg(s', μ_θtarg(s')); d = terminated only (truncation
+    bootstraps). All (B,)."""
+    return rew + gamma * (1.0 - terminated) * q_targ_next
+
+
+def q_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Line 13: mean-squared Bellman error 1/|B| Σ (Q_φ(s, a) − y)²; q: (B,), y: (B,)."""
+    return ((q - y) ** 2).mean()
+
+
+def pi_loss(q_pi: torch.Tensor) -> torch.Tensor:
+    """Line 14 as a loss to minimise: −1/|B| Σ Q_φ(s, μ_θ(s)) (descent on it = ascent on Q)."""
+    return -q_pi.mean()
+
+
+# ---- config ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Config:
+    env: str = "Pendulum-v1"
+    """Gymnasium id of an env with a Box action space (MuJoCo: pip install 'tdrl[mujoco]')."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make."""
+    seed: int = 0
+    """Seed of networks, exploration noise, replay sampling and episode resets."""
+    total_steps: int = 100_000
+    """Environment steps to learn from (all envs together)."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    rho: float = 0.995
+    """Polyak factor ρ of line 15: φ_targ ← ρ φ_targ + (1 − ρ) φ (τ = 1 − ρ elsewhere)."""
+    actor_lr: float = 1e-3
+    """Adam step size for the policy μ_θ."""
+    critic_lr: float = 1e-3
+    """Adam step size for the Q-function Q_φ."""
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of μ_θ (ReLU, tanh output)."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of Q_φ (input: concatenated s and a)."""
+    action_noise: float = 0.1
+    """σ of the Gaussian exploration noise ε (line 4), in units of half the action range."""
+    buffer_size: int = 1_000_000
+    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
+    batch_size: int = 256
+    """|B|: transitions per gradient step."""
+    learning_starts: int = 10_000
+    """Uniform random actions and no updates for the first this many env steps."""
+    update_every: int = 1
+    """Env steps between bursts of updates ("if it's time to update")."""
+    utd_ratio: float = 1.0
+    """Update-to-data ratio: gradient steps per env step (a burst does update_every · utd)."""
+    compile: bool = False
+    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
+    device: str = "cpu"
+    """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
+    num_envs: int = 1
+    """Parallel envs collecting transitions (1 keeps checkpoint resume exact)."""
+    eval_episodes: int = 10
+    """Deterministic-policy episodes at each evaluation (0: none)."""
+    eval_every: int = 0
+    """Evaluate every this many env steps (0: only at the end)."""
+    log_every: int = 1_000
+    """Log losses, sps and episode returns every this many env steps."""
+    checkpoint_every: int = 50_000
+    """Checkpoint every this many env steps, at the next episode end (0: only at the end)."""
+    threads: int = 1
+    """Torch intra-op threads (0 keeps torch's default)."""
+
+    def __post_init__(self) -> None:
+        check_offpolicy_settings(self)
+        if self.action_noise < 0:
+            raise ConfigError(f"action_noise must be >= 0, got {self.action_noise}")
+
+
+# ---- the agent ---------------------------------------------------------------------------
+
+
+class DDPG:
+    """μ_θ, Q_φ, their targets and optimisers; `update` is lines 11–15 on one batch."""
+
+    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
+        self.cfg = cfg
+        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden).to(device)
+        self.critic = QEnsemble(1, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
+        self.actor_targ = frozen_copy(self.actor)  # line 2: θ_targ ← θ, φ_targ ← φ
+        self.critic_targ = frozen_copy(self.critic)
+        self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = adam(self.critic.parameters(), cfg.critic_lr)
+        self._q_loss = maybe_compile(self.compute_q_loss, cfg.compile)
+        self._pi_loss = maybe_compile(self.compute_pi_loss, cfg.compile)
+
+    def explore(self, obs: torch.Tensor) -> torch.Tensor:
+        """Line 4: a = clip(μ_θ(s) + ε, −1, 1), ε ~ N(0, σ)."""
+        mu = self.actor(obs)
+        return (mu + self.cfg.action_noise * torch.randn_like(mu)).clamp(-1.0, 1.0)
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+    def compute_q_loss(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():  # y is a fixed regression target: no gradient through the targets
+            q_targ_next = self.critic_targ(b.next_obs, self.actor_targ(b.next_obs))[0]  # (B,)
+            y = ddpg_target(b.rew, b.terminated, q_targ_next, self.cfg.gamma)
+        q = self.critic(b.obs, b.act)[0]  # (B,)
+        return q_loss(q, y), q.detach()
+
+    def compute_pi_loss(self, obs: torch.Tensor) -> torch.Tensor:
+        return pi_loss(self.critic(obs, self.actor(obs))[0])
+
+    def update(self, b: Batch) -> dict[str, torch.Tensor]:
+        # lines 12–13: target y and one descent step on the MSBE
+        loss_q, q = self._q_loss(b)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_opt.step()
+
+        # line 14: freeze Q_φ so the policy step computes (and changes) no critic gradient
+        self.critic.requires_grad_(False)
+        loss_pi = self._pi_loss(b.obs)
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+
+        # line 15: Polyak-average both targets toward the online networks
+        polyak_update(self.critic_targ, self.critic, self.cfg.rho)
+        polyak_update(self.actor_targ, self.actor, self.cfg.rho)
+        return {"loss/q": loss_q.detach(), "loss/pi": loss_pi.detach(), "debug/q_mean": q.mean()}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "actor_targ": self.actor_targ.state_dict(),
+                "critic_targ": self.critic_targ.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+
+
+def train(cfg: Config, run: Run) -> dict[str, Any]:
+    return train_offpolicy(cfg, run, lambda spaces, device: DDPG(cfg, spaces, device))
+
+
+def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
+    """Deterministic μ_θ(s), rescaled to the env's action bounds."""
+    cfg = payload["config"]
+    spaces = Spaces.from_state(payload["state"]["spaces"])
+    actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
+    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    return tensor_policy(actor.to(device).eval(), spaces, device)

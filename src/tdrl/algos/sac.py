@@ -1,0 +1,268 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018a, 2018b), as the lecture's Algorithm 1.
+
+    line 4   a ~ π_θ(·|s)
+    policy   ã_θ(s, ξ) = tanh(μ_θ(s) + σ_θ(s) ⊙ ξ),  ξ ~ N(0, I)          (reparameterisation)
+    line 12  y(r, s', d) = r + γ (1 − d) (min_{i=1,2} Q_φtarg,i(s', ã') − α log π_θ(ã'|s')),
+             ã' ~ π_θ(·|s')
+    line 13  ∇_φi 1/|B| Σ (Q_φi(s, a) − y(r, s', d))²                       for i = 1, 2
+    line 14  ∇_θ 1/|B| Σ (min_{i=1,2} Q_φi(s, ã_θ(s)) − α log π_θ(ã_θ(s)|s))  (ascent)
+    α step   J(α) = E_{a~π}[−α (log π_θ(a|s) + H̄)]      (Haarnoja et al. 2018b, eq. 18)
+    line 15  φ_targ,i ← ρ φ_targ,i + (1 − ρ) φ_i                             for i = 1, 2
+
+log π of the squashed Gaussian: with u = μ + σ ξ and a = tanh(u), the lecture's diagonal
+Gaussian log-likelihood gives log N(u; μ, σ) = −½ Σ_i (ξ_i² + 2 log σ_i + log 2π); the change of
+variables subtracts Σ_i log(1 − tanh² u_i), written 2 (log 2 − u − softplus(−2u)) so it stays
+finite where tanh saturates (1 − tanh² u underflows to 0 in float32 for |u| ≳ 9).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tdrl.buffers import Batch
+from tdrl.errors import ConfigError
+from tdrl.evaluation import Policy
+from tdrl.nets import mlp, polyak_update
+from tdrl.offpolicy import (QEnsemble, Spaces, adam, check_offpolicy_settings, frozen_copy,
+                            maybe_compile, tensor_policy, train_offpolicy)
+from tdrl.run import Run
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # keeps σ_θ in [2e-9, 7.4]: no zero or exploding std
+LOG_2PI = math.log(2.0 * math.pi)
+LOG_2 = math.log(2.0)
+
+# ---- the math ----------------------------------------------------------------------------
+
+
+def squashed_gaussian(mu: torch.Tensor, log_std: torch.Tensor,
+                      xi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """ã = tanh(μ + σ ⊙ ξ) and log π(ã|s); mu, log_std, xi: (B, |A|) → (B, |A|), (B,)."""
+    u = mu + log_std.exp() * xi  # reparameterised: differentiable in μ_θ and σ_θ
+    # lecture's closed form with (u − μ)/σ = ξ
+    logp_u = -0.5 * (xi.pow(2) + 2.0 * log_std + LOG_2PI).sum(dim=-1)
+    # tanh correction log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u)), stable for large |u|
+    log_det = (2.0 * (LOG_2 - u - F.softplus(-2.0 * u))).sum(dim=-1)
+    return torch.tanh(u), logp_u - log_det
+
+
+def sac_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
+               logp_next: torch.Tensor, alpha: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Line 12: y = r + γ (1 − d) (min_i Q_φtarg,i(s', ã') − α log π_θ(ã'|s')).
+    q_targ_next: (2, B), the rest (B,); d = terminated only (truncation bootstraps)."""
+    return rew + gamma * (1.0 - terminated) * (q_targ_next.min(dim=0).values - alpha * logp_next)
+
+
+def q_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Line 13 for i = 1, 2 at once: Σ_i 1/|B| Σ (Q_φi(s, a) − y)²; q: (2, B), y: (B,)."""
+    return ((q - y) ** 2).mean(dim=1).sum()
+
+
+def pi_loss(q_pi: torch.Tensor, logp: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    """Line 14 as a loss: 1/|B| Σ (α log π_θ(ã|s) − min_i Q_φi(s, ã)); q_pi: (2, B)."""
+    return (alpha * logp - q_pi.min(dim=0).values).mean()
+
+
+def alpha_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """J(α) = −α (log π + H̄), averaged: raises α while the entropy −log π is below H̄."""
+    return -(log_alpha.exp() * (logp.detach() + target_entropy)).mean()
+
+
+# ---- the policy --------------------------------------------------------------------------
+
+
+class SquashedGaussianActor(nn.Module):
+    """π_θ(·|s): an MLP trunk with two heads, μ_θ(s) and log σ_θ(s), squashed by tanh."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.trunk = mlp([obs_dim, *hidden], nn.ReLU, nn.ReLU)
+        self.head = nn.Linear(hidden[-1], 2 * act_dim)  # [μ, log σ] in one matmul
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sampled ã_θ(s, ξ) and log π_θ(ã|s): (B, |A|), (B,)."""
+        mu, log_std = self.head(self.trunk(obs)).chunk(2, dim=-1)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return squashed_gaussian(mu, log_std, torch.randn_like(mu))
+
+    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """tanh(μ_θ(s)): the deterministic action used for evaluation."""
+        mu, _ = self.head(self.trunk(obs)).chunk(2, dim=-1)
+        return torch.tanh(mu)
+
+
+# ---- config ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Config:
+    env: str = "Pendulum-v1"
+    """Gymnasium id of an env with a Box action space (MuJoCo: pip install 'tdrl[mujoco]')."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make."""
+    seed: int = 0
+    """Seed of networks, policy samples, replay sampling and episode resets."""
+    total_steps: int = 100_000
+    """Environment steps to learn from (all envs together)."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    rho: float = 0.995
+    """Polyak factor ρ of line 15: φ_targ ← ρ φ_targ + (1 − ρ) φ (τ = 1 − ρ = 0.005)."""
+    actor_lr: float = 3e-4
+    """Adam step size for the policy π_θ."""
+    critic_lr: float = 3e-4
+    """Adam step size for both Q-functions."""
+    alpha_lr: float = 3e-4
+    """Adam step size for log α (when autotune_alpha)."""
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of π_θ's trunk."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of each Q_φi (input: concatenated s and a)."""
+    alpha: float = 0.2
+    """Entropy coefficient α; with autotune_alpha, its initial value."""
+    autotune_alpha: bool = True
+    """Tune α by gradient descent on J(α) toward the target entropy H̄ (Haarnoja et al. 2018b)."""
+    target_entropy: float | None = None
+    """H̄ for autotune_alpha; null means −|A| (the paper's heuristic)."""
+    buffer_size: int = 1_000_000
+    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
+    batch_size: int = 256
+    """|B|: transitions per gradient step."""
+    learning_starts: int = 5_000
+    """Uniform random actions and no updates for the first this many env steps."""
+    update_every: int = 1
+    """Env steps between bursts of updates ("if it's time to update")."""
+    utd_ratio: float = 1.0
+    """Update-to-data ratio: gradient steps per env step."""
+    compile: bool = False
+    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
+    device: str = "cpu"
+    """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
+    num_envs: int = 1
+    """Parallel envs collecting transitions (1 keeps checkpoint resume exact)."""
+    eval_episodes: int = 10
+    """Deterministic-policy (tanh of the mean) episodes at each evaluation (0: none)."""
+    eval_every: int = 0
+    """Evaluate every this many env steps (0: only at the end)."""
+    log_every: int = 1_000
+    """Log losses, α, entropy, sps and episode returns every this many env steps."""
+    checkpoint_every: int = 50_000
+    """Checkpoint every this many env steps, at the next episode end (0: only at the end)."""
+    threads: int = 1
+    """Torch intra-op threads (0 keeps torch's default)."""
+
+    def __post_init__(self) -> None:
+        check_offpolicy_settings(self)
+        if not self.alpha > 0:
+            raise ConfigError(f"alpha must be > 0, got {self.alpha}; pass --alpha 0.2")
+        if not self.alpha_lr > 0:
+            raise ConfigError(f"alpha_lr must be > 0, got {self.alpha_lr}")
+
+
+# ---- the agent ---------------------------------------------------------------------------
+
+
+class SAC:
+    """π_θ, Q_φ1, Q_φ2 (one ensemble), their targets, α and the optimisers."""
+
+    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
+        self.cfg = cfg
+        self.actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden).to(device)
+        self.critic = QEnsemble(2, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
+        self.critic_targ = frozen_copy(self.critic)  # line 2: φ_targ,i ← φ_i (no policy target)
+        self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = adam(self.critic.parameters(), cfg.critic_lr)
+        # α = exp(log α) stays positive whatever step the optimiser takes
+        self.log_alpha = torch.tensor(math.log(cfg.alpha), device=device,
+                                      requires_grad=cfg.autotune_alpha)
+        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr) if cfg.autotune_alpha else None
+        self.target_entropy = (-float(spaces.act_dim) if cfg.target_entropy is None
+                               else cfg.target_entropy)
+        self._q_loss = maybe_compile(self.compute_q_loss, cfg.compile)
+        self._pi_loss = maybe_compile(self.compute_pi_loss, cfg.compile)
+
+    def explore(self, obs: torch.Tensor) -> torch.Tensor:
+        """Line 4: a ~ π_θ(·|s)."""
+        return self.actor(obs)[0]
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor.mean_action(obs)
+
+    def compute_q_loss(self, b: Batch, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():  # y is a fixed regression target; ã' is a fresh sample from π_θ
+            a2, logp_a2 = self.actor(b.next_obs)
+            y = sac_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), logp_a2, alpha,
+                           self.cfg.gamma)
+        q = self.critic(b.obs, b.act)  # (2, B): both critics in one batched call
+        return q_loss(q, y), q.detach()
+
+    def compute_pi_loss(self, obs: torch.Tensor,
+                        alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        a, logp = self.actor(obs)  # ã_θ(s) by the reparameterisation trick
+        return pi_loss(self.critic(obs, a), logp, alpha), logp
+
+    def update(self, b: Batch) -> dict[str, torch.Tensor]:
+        alpha = self.log_alpha.detach().exp()  # a tensor: reading α costs no host sync
+
+        # lines 12–13: soft clipped double-Q target and one descent step for both critics
+        loss_q, q = self._q_loss(b, alpha)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_opt.step()
+
+        # line 14: freeze Q_φ so the policy step computes (and changes) no critic gradient
+        self.critic.requires_grad_(False)
+        loss_pi, logp = self._pi_loss(b.obs, alpha)
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+
+        info = {"loss/q": loss_q.detach(), "loss/pi": loss_pi.detach(), "train/alpha": alpha,
+                "train/entropy": -logp.detach().mean(), "debug/q1_mean": q[0].mean()}
+        if self.alpha_opt is not None:  # α step on the same samples ã_θ(s)
+            loss_alpha = alpha_loss(self.log_alpha, logp, self.target_entropy)
+            self.alpha_opt.zero_grad(set_to_none=True)
+            loss_alpha.backward()
+            self.alpha_opt.step()
+            info["loss/alpha"] = loss_alpha.detach()
+
+        # line 15: Polyak-average the target critics
+        polyak_update(self.critic_targ, self.critic, self.cfg.rho)
+        return info
+
+    def state_dict(self) -> dict[str, Any]:
+        state = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                 "critic_targ": self.critic_targ.state_dict(),
+                 "actor_opt": self.actor_opt.state_dict(),
+                 "critic_opt": self.critic_opt.state_dict(),
+                 "log_alpha": self.log_alpha.detach().clone()}
+        if self.alpha_opt is not None:
+            state["alpha_opt"] = self.alpha_opt.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("actor", "critic", "critic_targ", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        if self.alpha_opt is not None:
+            self.alpha_opt.load_state_dict(state["alpha_opt"])
+
+
+def train(cfg: Config, run: Run) -> dict[str, Any]:
+    return train_offpolicy(cfg, run, lambda spaces, device: SAC(cfg, spaces, device))
+
+
+def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
+    """Deterministic tanh(μ_θ(s)), rescaled to the env's action bounds."""
+    cfg = payload["config"]
+    spaces = Spaces.from_state(payload["state"]["spaces"])
+    actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
+    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    return tensor_policy(actor.to(device).eval().mean_action, spaces, device)

@@ -1,0 +1,214 @@
+"""Twin Delayed DDPG (Fujimoto, van Hoof & Meger 2018), DDPG's Algorithm 1 plus three tricks.
+
+    line 4   a = clip(μ_θ(s) + ε, a_Low, a_High),  ε ~ N(0, σ)
+    trick 3  a'(s') = clip(μ_θtarg(s') + clip(ε, −c, c), a_Low, a_High),  ε ~ N(0, σ̃)
+    trick 1  y(r, s', d) = r + γ (1 − d) min_{i=1,2} Q_φi,targ(s', a'(s'))
+    line 13  ∇_φi 1/|B| Σ (Q_φi(s, a) − y(r, s', d))²        for i = 1, 2
+    trick 2  every `policy_delay` critic steps only:
+    line 14    ∇_θ 1/|B| Σ Q_φ1(s, μ_θ(s))                    (ascent, on the first critic)
+    line 15    φ_i,targ ← ρ φ_i,targ + (1 − ρ) φ_i,   θ_targ ← ρ θ_targ + (1 − ρ) θ
+
+Actions live in [-1, 1]; noise scales σ, σ̃ and c are in units of half the action range
+(Fujimoto et al.'s `· max_action`). Both critics are one `QEnsemble`: one call evaluates both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from tdrl.buffers import Batch
+from tdrl.errors import ConfigError
+from tdrl.evaluation import Policy
+from tdrl.nets import polyak_update
+from tdrl.offpolicy import (QEnsemble, Spaces, adam, check_offpolicy_settings, deterministic_actor,
+                            frozen_copy, maybe_compile, tensor_policy, train_offpolicy)
+from tdrl.run import Run
+
+# ---- the math ----------------------------------------------------------------------------
+
+
+def smoothed_target_action(mu_targ_next: torch.Tensor, eps: torch.Tensor,
+                           noise_clip: float) -> torch.Tensor:
+    """Trick 3: a'(s') = clip(μ_θtarg(s') + clip(ε, −c, c), −1, 1); all (B, |A|)."""
+    return (mu_targ_next + eps.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
+
+
+def td3_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
+               gamma: float) -> torch.Tensor:
+    """Trick 1: y = r + γ (1 − d) min_i Q_φi,targ(s', a'(s')); q_targ_next: (2, B) → y: (B,).
+    d = terminated only: a truncated episode still bootstraps from its true final s'."""
+    return rew + gamma * (1.0 - terminated) * q_targ_next.min(dim=0).values
+
+
+def q_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Line 13 for i = 1, 2 at once: Σ_i 1/|B| Σ (Q_φi(s, a) − y)²; q: (2, B), y: (B,).
+    The critics share no parameter, so the sum gives each its own MSBE gradient."""
+    return ((q - y) ** 2).mean(dim=1).sum()
+
+
+def pi_loss(q1_pi: torch.Tensor) -> torch.Tensor:
+    """Line 14 as a loss: −1/|B| Σ Q_φ1(s, μ_θ(s))."""
+    return -q1_pi.mean()
+
+
+# ---- config ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Config:
+    env: str = "Pendulum-v1"
+    """Gymnasium id of an env with a Box action space (MuJoCo: pip install 'tdrl[mujoco]')."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make."""
+    seed: int = 0
+    """Seed of networks, exploration and smoothing noise, replay sampling and episode resets."""
+    total_steps: int = 100_000
+    """Environment steps to learn from (all envs together)."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    rho: float = 0.995
+    """Polyak factor ρ: φ_targ ← ρ φ_targ + (1 − ρ) φ (the paper's τ = 1 − ρ = 0.005)."""
+    actor_lr: float = 3e-4
+    """Adam step size for the policy μ_θ."""
+    critic_lr: float = 3e-4
+    """Adam step size for both Q-functions."""
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of μ_θ (ReLU, tanh output)."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of each Q_φi (input: concatenated s and a)."""
+    action_noise: float = 0.1
+    """σ of the Gaussian exploration noise (line 4), in units of half the action range."""
+    target_noise: float = 0.2
+    """σ̃ of the target policy smoothing noise (trick 3)."""
+    noise_clip: float = 0.5
+    """c: the smoothing noise is clipped to [−c, c] (trick 3)."""
+    policy_delay: int = 2
+    """Critic steps per policy and target update (trick 2)."""
+    buffer_size: int = 1_000_000
+    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
+    batch_size: int = 256
+    """|B|: transitions per gradient step."""
+    learning_starts: int = 25_000
+    """Uniform random actions and no updates for the first this many env steps."""
+    update_every: int = 1
+    """Env steps between bursts of updates ("if it's time to update")."""
+    utd_ratio: float = 1.0
+    """Update-to-data ratio: critic gradient steps per env step."""
+    compile: bool = False
+    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
+    device: str = "cpu"
+    """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
+    num_envs: int = 1
+    """Parallel envs collecting transitions (1 keeps checkpoint resume exact)."""
+    eval_episodes: int = 10
+    """Deterministic-policy episodes at each evaluation (0: none)."""
+    eval_every: int = 0
+    """Evaluate every this many env steps (0: only at the end)."""
+    log_every: int = 1_000
+    """Log losses, sps and episode returns every this many env steps."""
+    checkpoint_every: int = 50_000
+    """Checkpoint every this many env steps, at the next episode end (0: only at the end)."""
+    threads: int = 1
+    """Torch intra-op threads (0 keeps torch's default)."""
+
+    def __post_init__(self) -> None:
+        check_offpolicy_settings(self)
+        for name in ("action_noise", "target_noise", "noise_clip"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.policy_delay < 1:
+            raise ConfigError(f"policy_delay must be >= 1, got {self.policy_delay}; "
+                              f"pass --policy-delay 2")
+
+
+# ---- the agent ---------------------------------------------------------------------------
+
+
+class TD3:
+    """μ_θ, Q_φ1, Q_φ2 (one ensemble), their targets and optimisers; `update` is one critic
+    step and, every `policy_delay` calls, one policy step and the target updates."""
+
+    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
+        self.cfg = cfg
+        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden).to(device)
+        self.critic = QEnsemble(2, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
+        self.actor_targ = frozen_copy(self.actor)  # line 2: θ_targ ← θ, φ_i,targ ← φ_i
+        self.critic_targ = frozen_copy(self.critic)
+        self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = adam(self.critic.parameters(), cfg.critic_lr)
+        self.n_critic_steps = 0  # counts line-13 steps for the delay (trick 2)
+        self._q_loss = maybe_compile(self.compute_q_loss, cfg.compile)
+        self._pi_loss = maybe_compile(self.compute_pi_loss, cfg.compile)
+
+    def explore(self, obs: torch.Tensor) -> torch.Tensor:
+        """Line 4: a = clip(μ_θ(s) + ε, −1, 1), ε ~ N(0, σ)."""
+        mu = self.actor(obs)
+        return (mu + self.cfg.action_noise * torch.randn_like(mu)).clamp(-1.0, 1.0)
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+    def compute_q_loss(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():  # y is a fixed regression target
+            mu_targ_next = self.actor_targ(b.next_obs)  # (B, |A|)
+            eps = self.cfg.target_noise * torch.randn_like(mu_targ_next)
+            a2 = smoothed_target_action(mu_targ_next, eps, self.cfg.noise_clip)
+            y = td3_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), self.cfg.gamma)
+        q = self.critic(b.obs, b.act)  # (2, B): both critics in one batched call
+        return q_loss(q, y), q.detach()
+
+    def compute_pi_loss(self, obs: torch.Tensor) -> torch.Tensor:
+        return pi_loss(self.critic(obs, self.actor(obs), member=0)[0])
+
+    def update(self, b: Batch) -> dict[str, torch.Tensor]:
+        # line 13: both critics toward the clipped double-Q target, one optimiser step
+        loss_q, q = self._q_loss(b)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_opt.step()
+        self.n_critic_steps += 1
+        info = {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean(),
+                "debug/q2_mean": q[1].mean()}
+        if self.n_critic_steps % self.cfg.policy_delay:
+            return info  # trick 2: policy and targets wait for policy_delay critic steps
+
+        # line 14: freeze the critics so the policy step leaves them (and their grads) alone
+        self.critic.requires_grad_(False)
+        loss_pi = self._pi_loss(b.obs)
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+
+        # line 15: targets move only on the delayed steps too
+        polyak_update(self.critic_targ, self.critic, self.cfg.rho)
+        polyak_update(self.actor_targ, self.actor, self.cfg.rho)
+        return info | {"loss/pi": loss_pi.detach()}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "actor_targ": self.actor_targ.state_dict(),
+                "critic_targ": self.critic_targ.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+                "n_critic_steps": self.n_critic_steps}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        self.n_critic_steps = int(state["n_critic_steps"])
+
+
+def train(cfg: Config, run: Run) -> dict[str, Any]:
+    return train_offpolicy(cfg, run, lambda spaces, device: TD3(cfg, spaces, device))
+
+
+def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
+    """Deterministic μ_θ(s), rescaled to the env's action bounds."""
+    cfg = payload["config"]
+    spaces = Spaces.from_state(payload["state"]["spaces"])
+    actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
+    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    return tensor_policy(actor.to(device).eval(), spaces, device)
