@@ -20,6 +20,7 @@ envs a checkpoint is taken mid-episode and the resumed run continues from fresh 
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -161,12 +162,14 @@ class QEnsemble(nn.Module):
         self.n = n
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        for fan_in, fan_out in itertools.pairwise(sizes):
             bound = 1.0 / math.sqrt(fan_in)
-            self.weights.append(nn.Parameter(torch.empty(n, fan_in, fan_out).uniform_(-bound, bound)))
+            w = torch.empty(n, fan_in, fan_out).uniform_(-bound, bound)
+            self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(torch.empty(n, 1, fan_out).uniform_(-bound, bound)))
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor, member: int | None = None) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                member: int | None = None) -> torch.Tensor:
         """Q_φi(s, a) for every member i (or only `member`): (n, B), or (1, B)."""
         x = torch.cat([obs, act], dim=-1)  # (B, |S| + |A|)
         weights, biases = list(self.weights), list(self.biases)
@@ -242,7 +245,8 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
     device = resolve_device(cfg.device)
     rng = seed_everything(cfg.seed)
     envs = make_vec_env(cfg.env, cfg.num_envs, cfg.env_kwargs)
-    spaces = check_spaces(envs.single_observation_space, envs.single_action_space, run.algo, cfg.env)
+    spaces = check_spaces(envs.single_observation_space, envs.single_action_space, run.algo,
+                          cfg.env)
     n_envs, act_dim = cfg.num_envs, spaces.act_dim
     agent = make_agent(spaces, device)
     buffer = ReplayBuffer(cfg.buffer_size, (spaces.obs_dim,), (act_dim,), device=device,

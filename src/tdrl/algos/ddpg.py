@@ -22,8 +22,17 @@ from tdrl.buffers import Batch
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.nets import polyak_update
-from tdrl.offpolicy import (QEnsemble, Spaces, adam, check_offpolicy_settings, deterministic_actor,
-                            frozen_copy, maybe_compile, tensor_policy, train_offpolicy)
+from tdrl.offpolicy import (
+    QEnsemble,
+    Spaces,
+    adam,
+    check_offpolicy_settings,
+    deterministic_actor,
+    frozen_copy,
+    maybe_compile,
+    tensor_policy,
+    train_offpolicy,
+)
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -114,7 +123,8 @@ class DDPG:
 
     def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
         self.cfg = cfg
-        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden).to(device)
+        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden)
+        self.actor.to(device)
         self.critic = QEnsemble(1, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
         self.actor_targ = frozen_copy(self.actor)  # line 2: θ_targ ← θ, φ_targ ← φ
         self.critic_targ = frozen_copy(self.critic)
@@ -165,7 +175,8 @@ class DDPG:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
                 "actor_targ": self.actor_targ.state_dict(),
                 "critic_targ": self.critic_targ.state_dict(),
-                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict()}
+                "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):

@@ -29,8 +29,16 @@ from tdrl.buffers import Batch
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.nets import mlp, polyak_update
-from tdrl.offpolicy import (QEnsemble, Spaces, adam, check_offpolicy_settings, frozen_copy,
-                            maybe_compile, tensor_policy, train_offpolicy)
+from tdrl.offpolicy import (
+    QEnsemble,
+    Spaces,
+    adam,
+    check_offpolicy_settings,
+    frozen_copy,
+    maybe_compile,
+    tensor_policy,
+    train_offpolicy,
+)
 from tdrl.run import Run
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # keeps σ_θ in [2e-9, 7.4]: no zero or exploding std
@@ -172,7 +180,8 @@ class SAC:
 
     def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
         self.cfg = cfg
-        self.actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden).to(device)
+        self.actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden)
+        self.actor.to(device)
         self.critic = QEnsemble(2, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
         self.critic_targ = frozen_copy(self.critic)  # line 2: φ_targ,i ← φ_i (no policy target)
         self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)

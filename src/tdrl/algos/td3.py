@@ -23,8 +23,17 @@ from tdrl.buffers import Batch
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.nets import polyak_update
-from tdrl.offpolicy import (QEnsemble, Spaces, adam, check_offpolicy_settings, deterministic_actor,
-                            frozen_copy, maybe_compile, tensor_policy, train_offpolicy)
+from tdrl.offpolicy import (
+    QEnsemble,
+    Spaces,
+    adam,
+    check_offpolicy_settings,
+    deterministic_actor,
+    frozen_copy,
+    maybe_compile,
+    tensor_policy,
+    train_offpolicy,
+)
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -133,7 +142,8 @@ class TD3:
 
     def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
         self.cfg = cfg
-        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden).to(device)
+        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden)
+        self.actor.to(device)
         self.critic = QEnsemble(2, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
         self.actor_targ = frozen_copy(self.actor)  # line 2: θ_targ ← θ, φ_i,targ ← φ_i
         self.critic_targ = frozen_copy(self.critic)
@@ -192,7 +202,8 @@ class TD3:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
                 "actor_targ": self.actor_targ.state_dict(),
                 "critic_targ": self.critic_targ.state_dict(),
-                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(),
                 "n_critic_steps": self.n_critic_steps}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
