@@ -151,25 +151,33 @@ class DDPG:
     def compute_pi_loss(self, obs: torch.Tensor) -> torch.Tensor:
         return pi_loss(self.critic(obs, self.actor(obs))[0])
 
-    def update(self, b: Batch) -> dict[str, torch.Tensor]:
-        # lines 12–13: target y and one descent step on the MSBE
+    def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
+        """Lines 12–13: target y and one descent step on the MSBE (touches only φ)."""
         loss_q, q = self._q_loss(b)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_opt.step()
+        return {"loss/q": loss_q.detach(), "debug/q_mean": q.mean()}
 
-        # line 14: freeze Q_φ so the policy step computes (and changes) no critic gradient
+    def pi_step(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Line 14: one ascent step on Q_φ(s, μ_θ(s)) (touches only θ)."""
+        # freeze Q_φ so the policy step computes (and changes) no critic gradient
         self.critic.requires_grad_(False)
-        loss_pi = self._pi_loss(b.obs)
+        loss_pi = self._pi_loss(obs)
         self.actor_opt.zero_grad(set_to_none=True)
         loss_pi.backward()
         self.actor_opt.step()
         self.critic.requires_grad_(True)
+        return {"loss/pi": loss_pi.detach()}
 
+    def update(self, b: Batch) -> dict[str, torch.Tensor]:
+        """Lines 12–15 in the lecture's order on one sampled batch B."""
+        info = self.q_step(b)
+        info |= self.pi_step(b.obs)
         # line 15: Polyak-average both targets toward the online networks
         polyak_update(self.critic_targ, self.critic, self.cfg.rho)
         polyak_update(self.actor_targ, self.actor, self.cfg.rho)
-        return {"loss/q": loss_q.detach(), "loss/pi": loss_pi.detach(), "debug/q_mean": q.mean()}
+        return info
 
     def state_dict(self) -> dict[str, Any]:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),

@@ -215,32 +215,48 @@ class SAC:
         a, logp = self.actor(obs)  # ã_θ(s) by the reparameterisation trick
         return pi_loss(self.critic(obs, a), logp, alpha), logp
 
-    def update(self, b: Batch) -> dict[str, torch.Tensor]:
-        alpha = self.log_alpha.detach().exp()  # a tensor: reading α costs no host sync
+    @property
+    def alpha(self) -> torch.Tensor:
+        """α = exp(log α), detached: reading it costs no host sync."""
+        return self.log_alpha.detach().exp()
 
-        # lines 12–13: soft clipped double-Q target and one descent step for both critics
-        loss_q, q = self._q_loss(b, alpha)
+    def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
+        """Lines 12–13: soft clipped double-Q target, one descent step for both critics."""
+        loss_q, q = self._q_loss(b, self.alpha)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_opt.step()
+        return {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean()}
 
-        # line 14: freeze Q_φ so the policy step computes (and changes) no critic gradient
+    def pi_step(self, obs: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Line 14: one ascent step on min_i Q_φi(s, ã) − α log π(ã|s) (touches only θ);
+        also returns log π(ã|s) of these samples for the α step."""
+        # freeze Q_φ so the policy step computes (and changes) no critic gradient
         self.critic.requires_grad_(False)
-        loss_pi, logp = self._pi_loss(b.obs, alpha)
+        loss_pi, logp = self._pi_loss(obs, self.alpha)
         self.actor_opt.zero_grad(set_to_none=True)
         loss_pi.backward()
         self.actor_opt.step()
         self.critic.requires_grad_(True)
+        logp = logp.detach()
+        return {"loss/pi": loss_pi.detach(), "train/entropy": -logp.mean()}, logp
 
-        info = {"loss/q": loss_q.detach(), "loss/pi": loss_pi.detach(), "train/alpha": alpha,
-                "train/entropy": -logp.detach().mean(), "debug/q1_mean": q[0].mean()}
-        if self.alpha_opt is not None:  # α step on the same samples ã_θ(s)
-            loss_alpha = alpha_loss(self.log_alpha, logp, self.target_entropy)
-            self.alpha_opt.zero_grad(set_to_none=True)
-            loss_alpha.backward()
-            self.alpha_opt.step()
-            info["loss/alpha"] = loss_alpha.detach()
+    def alpha_step(self, logp: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One descent step on J(α) toward the target entropy H̄ (touches only log α)."""
+        assert self.alpha_opt is not None
+        loss_alpha = alpha_loss(self.log_alpha, logp, self.target_entropy)
+        self.alpha_opt.zero_grad(set_to_none=True)
+        loss_alpha.backward()
+        self.alpha_opt.step()
+        return {"loss/alpha": loss_alpha.detach()}
 
+    def update(self, b: Batch) -> dict[str, torch.Tensor]:
+        """Lines 12–15 in the lecture's order on one sampled batch B, plus the α step."""
+        info = {"train/alpha": self.alpha} | self.q_step(b)
+        pi_info, logp = self.pi_step(b.obs)
+        info |= pi_info
+        if self.alpha_opt is not None:  # on the same samples ã_θ(s) as the policy step
+            info |= self.alpha_step(logp)
         # line 15: Polyak-average the target critics
         polyak_update(self.critic_targ, self.critic, self.cfg.rho)
         return info

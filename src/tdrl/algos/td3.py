@@ -173,30 +173,37 @@ class TD3:
     def compute_pi_loss(self, obs: torch.Tensor) -> torch.Tensor:
         return pi_loss(self.critic(obs, self.actor(obs), member=0)[0])
 
-    def update(self, b: Batch) -> dict[str, torch.Tensor]:
-        # line 13: both critics toward the clipped double-Q target, one optimiser step
+    def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
+        """Line 13: both critics toward the clipped double-Q target, one optimiser step."""
         loss_q, q = self._q_loss(b)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_opt.step()
         self.n_critic_steps += 1
-        info = {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean(),
+        return {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean(),
                 "debug/q2_mean": q[1].mean()}
-        if self.n_critic_steps % self.cfg.policy_delay:
-            return info  # trick 2: policy and targets wait for policy_delay critic steps
 
-        # line 14: freeze the critics so the policy step leaves them (and their grads) alone
+    def pi_step(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Line 14: one ascent step on Q_φ1(s, μ_θ(s)) (touches only θ)."""
+        # freeze the critics so the policy step leaves them (and their grads) alone
         self.critic.requires_grad_(False)
-        loss_pi = self._pi_loss(b.obs)
+        loss_pi = self._pi_loss(obs)
         self.actor_opt.zero_grad(set_to_none=True)
         loss_pi.backward()
         self.actor_opt.step()
         self.critic.requires_grad_(True)
+        return {"loss/pi": loss_pi.detach()}
 
-        # line 15: targets move only on the delayed steps too
+    def update(self, b: Batch) -> dict[str, torch.Tensor]:
+        """One critic step; every `policy_delay`-th call also lines 14–15 (trick 2)."""
+        info = self.q_step(b)
+        if self.n_critic_steps % self.cfg.policy_delay:
+            return info  # policy and targets wait for policy_delay critic steps
+        info |= self.pi_step(b.obs)
+        # line 15: the targets move only on the delayed steps too
         polyak_update(self.critic_targ, self.critic, self.cfg.rho)
         polyak_update(self.actor_targ, self.actor, self.cfg.rho)
-        return info | {"loss/pi": loss_pi.detach()}
+        return info
 
     def state_dict(self) -> dict[str, Any]:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
