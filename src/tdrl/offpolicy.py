@@ -253,6 +253,8 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
                           seed=cfg.seed)
 
     step, episode, n_updates, since_update = run.start_step, 0, 0, 0
+    returns: list[float] = []  # episodes finished since the last log line
+    lengths: list[int] = []
     if run.resume_state is not None:
         state = run.resume_state
         agent.load_state_dict(state["agent"])
@@ -261,11 +263,14 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
         torch.set_rng_state(state["torch_rng"])
         episode, n_updates, since_update = (int(state["episode"]), int(state["n_updates"]),
                                             int(state["since_update"]))
+        returns = [float(r) for r in state["pending_returns"]]
+        lengths = [int(n) for n in state["pending_lengths"]]
 
     def checkpoint_state() -> dict[str, Any]:
         return {"agent": agent.state_dict(), "buffer": buffer.state_dict(), "rng": rng_state(rng),
                 "torch_rng": torch.get_rng_state(), "episode": episode, "n_updates": n_updates,
-                "since_update": since_update, "spaces": spaces.as_state()}
+                "since_update": since_update, "spaces": spaces.as_state(),
+                "pending_returns": list(returns), "pending_lengths": list(lengths)}
 
     def evaluate(at_step: int) -> dict[str, float]:
         result = evaluate_policy(make_env(cfg.env, **cfg.env_kwargs),
@@ -275,8 +280,6 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
                                  "eval/return_std": result["return_std"]})
 
     obs, _ = envs.reset(seed=episode_seed(cfg.seed, episode, stream=0))
-    returns: list[float] = []
-    lengths: list[int] = []
     info: dict[str, torch.Tensor] = {}
     last_ckpt, t_log, step_log = step, time.perf_counter(), step
     progress = run.progress(cfg.total_steps, run.algo)
