@@ -1,0 +1,187 @@
+"""tdrl vs Stable-Baselines3 on DDPG, TD3 and SAC: steps/s side by side, returns at equal steps.
+
+Both libraries run in this one process, one after the other per (env, algo, repeat), with one
+intra-op thread each and the same hyperparameters (listed in `matched`). Reported per run:
+
+- sps_total: env steps / wall time of the whole training call (random warm-up included);
+- sps_update: env steps / wall time after `learning_starts`, where every step does one gradient
+  step (the number that the update path decides);
+- eval: mean return of the deterministic policy over the same evaluation episodes (tdrl's
+  `evaluate_policy`, identical reset seeds for both libraries).
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/offpolicy_vs_sb3.py \
+        --envs Pendulum-v1 HalfCheetah-v5 --algos sac td3 ddpg --steps 6000 --learning-starts 1000
+
+The machine is shared, so speed claims are ratios of runs that were interleaved in time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import tdrl
+from tdrl.evaluation import evaluate_policy
+
+
+def matched(algo: str, steps: int, learning_starts: int,
+            hidden: tuple[int, ...] = (256, 256)) -> dict[str, Any]:
+    """One hyperparameter set per algorithm, expressed in tdrl's names."""
+    common = {"total_steps": steps, "learning_starts": learning_starts, "buffer_size": steps,
+              "batch_size": 256, "gamma": 0.99, "rho": 0.995, "actor_hidden": hidden,
+              "critic_hidden": hidden, "update_every": 1, "utd_ratio": 1.0}
+    if algo == "sac":
+        return common | {"actor_lr": 3e-4, "critic_lr": 3e-4, "alpha_lr": 3e-4, "alpha": 0.2,
+                         "autotune_alpha": True}
+    if algo == "td3":
+        return common | {"actor_lr": 3e-4, "critic_lr": 3e-4, "action_noise": 0.1,
+                         "target_noise": 0.2, "noise_clip": 0.5, "policy_delay": 2}
+    return common | {"actor_lr": 1e-3, "critic_lr": 1e-3, "action_noise": 0.1}
+
+
+def run_tdrl(algo: str, env: str, hp: dict[str, Any], seed: int, root: Path) -> tuple[float, float,
+                                                                                        Any]:
+    run_dir = root / f"tdrl-{algo}-{env}-{seed}"
+    t0 = time.perf_counter()
+    tdrl.train(algo, env, run_dir=run_dir, seed=seed, progress=False, verbose=False,
+               use_preset=False, eval_episodes=0, log_every=500, checkpoint_every=0, **hp)
+    wall = time.perf_counter() - t0
+    with (run_dir / "metrics.csv").open() as f:
+        rows = {int(r["step"]): float(r["wall_time"]) for r in csv.DictReader(f)}
+    t_start, t_end = rows[hp["learning_starts"]], rows[max(rows)]
+    sps_update = (max(rows) - hp["learning_starts"]) / (t_end - t_start)
+    _, _, policy = tdrl.api.load(run_dir)
+    return hp["total_steps"] / wall, sps_update, policy
+
+
+def run_sb3(algo: str, env: str, hp: dict[str, Any], seed: int) -> tuple[float, float, Any]:
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    e = gym.make(env)
+    n_act = e.action_space.shape[0]
+    kwargs: dict[str, Any] = {
+        "learning_starts": hp["learning_starts"], "buffer_size": hp["buffer_size"],
+        "batch_size": hp["batch_size"], "gamma": hp["gamma"], "tau": 1.0 - hp["rho"],
+        "train_freq": 1, "gradient_steps": 1, "seed": seed, "device": "cpu", "verbose": 0,
+        "policy_kwargs": {"net_arch": list(hp["actor_hidden"])},
+    }
+    if algo == "sac":
+        # SB3 takes one learning rate for actor, critics and α; ours are set equal
+        model = sb3.SAC("MlpPolicy", e, learning_rate=hp["actor_lr"],
+                        ent_coef=f"auto_{hp['alpha']}", **kwargs)
+    else:
+        noise = NormalActionNoise(np.zeros(n_act), hp["action_noise"] * np.ones(n_act))
+        if algo == "td3":
+            model = sb3.TD3("MlpPolicy", e, learning_rate=hp["actor_lr"], action_noise=noise,
+                            policy_delay=hp["policy_delay"],
+                            target_policy_noise=hp["target_noise"],
+                            target_noise_clip=hp["noise_clip"], **kwargs)
+        else:
+            model = sb3.DDPG("MlpPolicy", e, learning_rate=hp["actor_lr"], action_noise=noise,
+                             **kwargs)
+    marks: dict[str, float] = {}
+
+    def on_step(locals_: dict[str, Any], _globals: dict[str, Any]) -> bool:
+        if locals_["self"].num_timesteps == hp["learning_starts"]:
+            marks["start"] = time.perf_counter()
+        return True
+
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=hp["total_steps"], callback=on_step)
+    t_end = time.perf_counter()
+    sps_update = (hp["total_steps"] - hp["learning_starts"]) / (t_end - marks["start"])
+    return hp["total_steps"] / (t_end - t0), sps_update, \
+        (lambda obs: model.predict(obs, deterministic=True)[0])
+
+
+def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 50) -> None:
+    """torch.profiler table of `n` tdrl updates on a random batch shaped like `env`'s data."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from tdrl.algos import ddpg, sac, td3
+    from tdrl.buffers import Batch
+    from tdrl.offpolicy import check_spaces
+
+    mod, cls = {"ddpg": (ddpg, ddpg.DDPG), "td3": (td3, td3.TD3), "sac": (sac, sac.SAC)}[algo]
+    e = gym.make(env)
+    spaces = check_spaces(e.observation_space, e.action_space, algo, env)
+    agent = cls(mod.Config(actor_hidden=hidden, critic_hidden=hidden), spaces)
+    g = torch.Generator().manual_seed(0)
+    d, k = spaces.obs_dim, spaces.act_dim
+    b = Batch(torch.randn(256, d, generator=g), torch.rand(256, k, generator=g) * 2 - 1,
+              torch.randn(256, generator=g), torch.randn(256, d, generator=g), torch.zeros(256))
+    for _ in range(10):
+        agent.update(b)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        agent.update(b)
+    print(f"{algo} {env} {hidden}: {(time.perf_counter() - t0) / n * 1e3:.2f} ms/update")
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(n):
+            agent.update(b)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "HalfCheetah-v5"])
+    parser.add_argument("--algos", nargs="+", default=["sac", "td3", "ddpg"])
+    parser.add_argument("--steps", type=int, default=6_000)
+    parser.add_argument("--learning-starts", type=int, default=1_000)
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256],
+                        help="hidden widths of every actor and critic")
+    parser.add_argument("--csv", type=Path, default=None, help="append one row per run here")
+    parser.add_argument("--profile", action="store_true",
+                        help="only profile tdrl's update (torch.profiler) for each env and algo")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if args.profile:
+        for env in args.envs:
+            for algo in args.algos:
+                profile_updates(algo, env, tuple(args.hidden))
+        return
+    root = Path(tempfile.mkdtemp(prefix="tdrl-bench-"))
+    rows = []
+    header = ("env", "algo", "hidden", "seed", "tdrl_sps", "sb3_sps", "ratio", "tdrl_sps_upd",
+              "sb3_sps_upd", "ratio_upd", "tdrl_eval", "sb3_eval")
+    print(" | ".join(header))
+    try:
+        for env in args.envs:
+            for algo in args.algos:
+                for seed in args.seeds:
+                    hp = matched(algo, args.steps, args.learning_starts, tuple(args.hidden))
+                    ours, ours_upd, ours_pi = run_tdrl(algo, env, hp, seed, root)
+                    theirs, theirs_upd, theirs_pi = run_sb3(algo, env, hp, seed)
+                    ev = [evaluate_policy(gym.make(env), pi, args.eval_episodes, seed=seed)
+                          ["return_mean"] for pi in (ours_pi, theirs_pi)]
+                    row = (env, algo, "x".join(map(str, args.hidden)), seed, f"{ours:.0f}",
+                           f"{theirs:.0f}", f"{ours / theirs:.2f}", f"{ours_upd:.0f}",
+                           f"{theirs_upd:.0f}", f"{ours_upd / theirs_upd:.2f}",
+                           f"{ev[0]:.0f}", f"{ev[1]:.0f}")
+                    rows.append(row)
+                    print(" | ".join(map(str, row)), flush=True)
+                    if args.csv is not None:
+                        new = not args.csv.exists()
+                        with args.csv.open("a", newline="") as f:
+                            w = csv.writer(f)
+                            if new:
+                                w.writerow(header)
+                            w.writerow(row)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
