@@ -3,9 +3,11 @@
 Both libraries run in this one process, one after the other per (env, algo, repeat), with one
 intra-op thread each and the same hyperparameters (listed in `matched`). Reported per run:
 
-- sps_total: env steps / wall time of the whole training call (random warm-up included);
-- sps_update: env steps / wall time after `learning_starts`, where every step does one gradient
-  step (the number that the update path decides);
+- sps_upd_cpu: env steps after `learning_starts` (each one env step + one gradient step) per
+  second of this process's CPU time. With one thread each this is the cost of a training step,
+  and other jobs on a shared machine barely disturb it, so the headline ratio uses it;
+- sps_upd: the same steps per second of wall time;
+- sps_total: all env steps / wall time of the whole training call (set-up, random warm-up);
 - eval: mean return of the deterministic policy over the same evaluation episodes (tdrl's
   `evaluate_policy`, identical reset seeds for both libraries).
 
@@ -48,25 +50,30 @@ def matched(algo: str, steps: int, learning_starts: int,
     return common | {"actor_lr": 1e-3, "critic_lr": 1e-3, "action_noise": 0.1}
 
 
-def run_tdrl(algo: str, env: str, hp: dict[str, Any], seed: int, root: Path) -> tuple[float, float,
-                                                                                        Any]:
+Timing = tuple[float, float, float, Any]  # sps_upd_cpu, sps_upd, sps_total, policy
+
+
+def run_tdrl(algo: str, env: str, hp: dict[str, Any], seed: int, root: Path) -> Timing:
     run_dir = root / f"tdrl-{algo}-{env}-{seed}"
     t0 = time.perf_counter()
     tdrl.train(algo, env, run_dir=run_dir, seed=seed, progress=False, verbose=False,
-               use_preset=False, eval_episodes=0, log_every=500, checkpoint_every=0, **hp)
+               use_preset=False, eval_episodes=0, log_every=100, checkpoint_every=0, **hp)
     wall = time.perf_counter() - t0
     with (run_dir / "metrics.csv").open() as f:
-        rows = {int(r["step"]): float(r["wall_time"]) for r in csv.DictReader(f)}
-    t_start, t_end = rows[hp["learning_starts"]], rows[max(rows)]
-    sps_update = (max(rows) - hp["learning_starts"]) / (t_end - t_start)
+        rows = {int(r["step"]): r for r in csv.DictReader(f)}
+    start, end = rows[hp["learning_starts"]], rows[max(rows)]
+    n = max(rows) - hp["learning_starts"]
+    cpu = float(end["charts/process_time"]) - float(start["charts/process_time"])
+    sps_update = n / (float(end["wall_time"]) - float(start["wall_time"]))
     _, _, policy = tdrl.api.load(run_dir)
-    return hp["total_steps"] / wall, sps_update, policy
+    return n / cpu, sps_update, hp["total_steps"] / wall, policy
 
 
-def run_sb3(algo: str, env: str, hp: dict[str, Any], seed: int) -> tuple[float, float, Any]:
+def run_sb3(algo: str, env: str, hp: dict[str, Any], seed: int) -> Timing:
     import stable_baselines3 as sb3
     from stable_baselines3.common.noise import NormalActionNoise
 
+    t0 = time.perf_counter()
     e = gym.make(env)
     n_act = e.action_space.shape[0]
     kwargs: dict[str, Any] = {
@@ -93,15 +100,14 @@ def run_sb3(algo: str, env: str, hp: dict[str, Any], seed: int) -> tuple[float, 
 
     def on_step(locals_: dict[str, Any], _globals: dict[str, Any]) -> bool:
         if locals_["self"].num_timesteps == hp["learning_starts"]:
-            marks["start"] = time.perf_counter()
+            marks["start"], marks["cpu_start"] = time.perf_counter(), time.process_time()
         return True
 
-    t0 = time.perf_counter()
     model.learn(total_timesteps=hp["total_steps"], callback=on_step)
-    t_end = time.perf_counter()
-    sps_update = (hp["total_steps"] - hp["learning_starts"]) / (t_end - marks["start"])
-    return hp["total_steps"] / (t_end - t0), sps_update, \
-        (lambda obs: model.predict(obs, deterministic=True)[0])
+    t_end, cpu_end = time.perf_counter(), time.process_time()
+    n = hp["total_steps"] - hp["learning_starts"]
+    return n / (cpu_end - marks["cpu_start"]), n / (t_end - marks["start"]), \
+        hp["total_steps"] / (t_end - t0), (lambda obs: model.predict(obs, deterministic=True)[0])
 
 
 def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 50) -> None:
@@ -154,21 +160,28 @@ def main() -> None:
         return
     root = Path(tempfile.mkdtemp(prefix="tdrl-bench-"))
     rows = []
-    header = ("env", "algo", "hidden", "seed", "tdrl_sps", "sb3_sps", "ratio", "tdrl_sps_upd",
-              "sb3_sps_upd", "ratio_upd", "tdrl_eval", "sb3_eval")
+    header = ("env", "algo", "hidden", "seed", "tdrl_sps_upd_cpu", "sb3_sps_upd_cpu",
+              "ratio_upd_cpu", "tdrl_sps_upd", "sb3_sps_upd", "ratio_upd", "tdrl_sps_total",
+              "sb3_sps_total", "ratio_total", "tdrl_eval", "sb3_eval")
     print(" | ".join(header))
     try:
         for env in args.envs:
             for algo in args.algos:
                 for seed in args.seeds:
                     hp = matched(algo, args.steps, args.learning_starts, tuple(args.hidden))
-                    ours, ours_upd, ours_pi = run_tdrl(algo, env, hp, seed, root)
-                    theirs, theirs_upd, theirs_pi = run_sb3(algo, env, hp, seed)
+                    # alternate who goes first, so a load change on the machine hits both
+                    if seed % 2 == 0:
+                        ours_c, ours_upd, ours, ours_pi = run_tdrl(algo, env, hp, seed, root)
+                        theirs_c, theirs_upd, theirs, theirs_pi = run_sb3(algo, env, hp, seed)
+                    else:
+                        theirs_c, theirs_upd, theirs, theirs_pi = run_sb3(algo, env, hp, seed)
+                        ours_c, ours_upd, ours, ours_pi = run_tdrl(algo, env, hp, seed, root)
                     ev = [evaluate_policy(gym.make(env), pi, args.eval_episodes, seed=seed)
                           ["return_mean"] for pi in (ours_pi, theirs_pi)]
-                    row = (env, algo, "x".join(map(str, args.hidden)), seed, f"{ours:.0f}",
-                           f"{theirs:.0f}", f"{ours / theirs:.2f}", f"{ours_upd:.0f}",
-                           f"{theirs_upd:.0f}", f"{ours_upd / theirs_upd:.2f}",
+                    row = (env, algo, "x".join(map(str, args.hidden)), seed, f"{ours_c:.0f}",
+                           f"{theirs_c:.0f}", f"{ours_c / theirs_c:.2f}", f"{ours_upd:.0f}",
+                           f"{theirs_upd:.0f}", f"{ours_upd / theirs_upd:.2f}", f"{ours:.0f}",
+                           f"{theirs:.0f}", f"{ours / theirs:.2f}",
                            f"{ev[0]:.0f}", f"{ev[1]:.0f}")
                     rows.append(row)
                     print(" | ".join(map(str, row)), flush=True)

@@ -319,7 +319,10 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
         if step // cfg.log_every > (step - n_envs) // cfg.log_every:
             now = time.perf_counter()
             metrics: dict[str, Any] = {**info, "charts/sps": (step - step_log) / (now - t_log),
-                                       "train/updates": n_updates}
+                                       "train/updates": n_updates,
+                                       # CPU seconds: a cost measure that a shared machine's
+                                       # other jobs barely disturb (wall-clock sps they do)
+                                       "charts/process_time": time.process_time()}
             t_log, step_log = now, step
             if returns:
                 metrics["train/episode_return"] = float(np.mean(returns))
