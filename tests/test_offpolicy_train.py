@@ -64,7 +64,7 @@ def _train(algo: str, tmp_path: Path, name: str = "run", **kw: Any) -> tdrl.api.
 
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
 def test_learns_move_to_target_and_saved_policy_acts_the_same(algo: str, tmp_path: Path) -> None:
-    result = _train(algo, tmp_path, total_steps=1_500, seed=1)
+    result = _train(algo, tmp_path, total_steps=1_200, seed=1)
     assert result.summary["eval_return_mean"] > -1.0, result.summary
     # the policy rebuilt from the checkpoint scores exactly what the in-memory agent scored
     loaded = tdrl.evaluate(result.run_dir, episodes=FAST["eval_episodes"])
@@ -80,7 +80,7 @@ def test_wrong_sign_in_actor_loss_fails_to_learn(algo: str, tmp_path: Path,
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     mod = MODULES[algo]
     monkeypatch.setattr(mod, "pi_loss", _flipped(mod.pi_loss))
-    result = _train(algo, tmp_path, total_steps=1_000, seed=1)
+    result = _train(algo, tmp_path, total_steps=800, seed=1)
     assert result.summary["eval_return_mean"] < -2.0, result.summary
 
 

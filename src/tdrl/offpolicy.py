@@ -141,9 +141,14 @@ def check_spaces(obs_space: gym.Space, act_space: gym.Space, algo: str, env_id: 
 # ---- networks the three share -----------------------------------------------------------
 
 
+def relu_inplace() -> nn.Module:
+    """ReLU that overwrites the preceding Linear's output (its backward does not need it)."""
+    return nn.ReLU(inplace=True)
+
+
 def deterministic_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
     """μ_θ(s) ∈ [-1, 1]^|A| (tanh output, rescaled to the env's bounds outside)."""
-    return mlp([obs_dim, *hidden, act_dim], nn.ReLU, nn.Tanh)
+    return mlp([obs_dim, *hidden, act_dim], relu_inplace, nn.Tanh)  # type: ignore[arg-type]
 
 
 class QEnsemble(nn.Module):
@@ -181,7 +186,9 @@ class QEnsemble(nn.Module):
         for k, (w, b) in enumerate(zip(weights, biases, strict=True)):
             h = torch.baddbmm(b, h, w)  # (n, B, fan_out) = b + h @ W_k
             if k < last:
-                h = torch.relu(h)
+                # in place is safe (baddbmm's backward does not read its output) and saves an
+                # allocation plus a pass over (n, B, width) memory: ~8 % of a critic fwd+bwd
+                h = h.relu_()
         return h.squeeze(-1)  # (n, B)
 
 

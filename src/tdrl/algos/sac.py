@@ -36,6 +36,7 @@ from tdrl.offpolicy import (
     check_offpolicy_settings,
     frozen_copy,
     maybe_compile,
+    relu_inplace,
     tensor_policy,
     train_offpolicy,
 )
@@ -89,7 +90,7 @@ class SquashedGaussianActor(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
         super().__init__()
-        self.trunk = mlp([obs_dim, *hidden], nn.ReLU, nn.ReLU)
+        self.trunk = mlp([obs_dim, *hidden], relu_inplace, relu_inplace)  # type: ignore[arg-type]
         self.head = nn.Linear(hidden[-1], 2 * act_dim)  # [μ, log σ] in one matmul
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
