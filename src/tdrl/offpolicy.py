@@ -314,13 +314,17 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
             # line 8, seeded by the episode index so a resumed run sees the same starts
             episode += 1
             obs, _ = envs.reset(seed=episode_seed(cfg.seed, episode, stream=0))
+        elif n_envs > 1:  # the vector env reset them itself (SAME_STEP); only count them
+            episode += int(np.sum(terminated | truncated))
 
         # lines 9–16: "time to update": utd_ratio gradient steps per env step, in bursts
         if step >= cfg.learning_starts and since_update >= cfg.update_every:
             since_update = 0
             due = int(cfg.utd_ratio * (step - cfg.learning_starts)) - n_updates
             for _ in range(max(due, 0)):
-                info = agent.update(buffer.sample(cfg.batch_size))  # line 11
+                # line 11 + 12–15; keeps the latest value of every metric (TD3's loss/pi
+                # appears only on its delayed steps)
+                info.update(agent.update(buffer.sample(cfg.batch_size)))
                 n_updates += 1
 
         if step // cfg.log_every > (step - n_envs) // cfg.log_every:
