@@ -7,7 +7,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 comma  := ,
-EXTRAS ?= dev,video,grasp,atari
+EXTRAS ?= dev,video,grasp,atari,mujoco
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: demo test lint install clean
