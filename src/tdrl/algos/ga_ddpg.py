@@ -1,0 +1,519 @@
+"""GA-DDPG: goal-auxiliary actor-critic for 6D grasping from point clouds (Wang, Xiang, Yang,
+Mousavian & Fox, CoRL 2021), on `tdrl/PandaGrasp-v0`.
+
+    L_POSE(T̂, T) = 1/|P| Σ_p ‖T̂ p − T p‖₁            p ∈ the 6 gripper control points
+    L_BC        = L_POSE(Δ(μ_θ(s)), Δ(a*))             a* the expert's label (DAgger on learner s)
+    L_AUX^π     = L_POSE(ĝ_θ(s), g)                    g the goal grasp relative to the EE
+    L_π         = (1 − λ) L_BC + λ (−Q_φ1(s, μ_θ(s))) + L_AUX^π
+    a'          = clip(μ_θtarg(s') + clip(ε, −c, c), −1, 1)              TD3 target smoothing
+    y           = r + γ (1 − d) min_i Q_φi,targ(s', a')                  clipped double-Q
+    L_Q         = Σ_i smoothL1(Q_φi(s, a), y) + L_AUX^Q,  L_AUX^Q = L_POSE(ĝ_φ(s, a), g)
+
+Poses. Δ(a) = [[R(a_rot · 15°), a_trans · 3 cm], [0, 1]] is the EE-frame delta an action
+commands (Rodrigues of the rotation vector, as in `geometry.action_to_delta`); the goal heads
+predict a translation and a 6D rotation (Gram–Schmidt). The goal is predicted, never an input.
+
+Phases of `train` (one env, episodes seeded from (seed, episode)): (1) collect
+`expert_episodes` DART-perturbed expert episodes into D_expert (or load `dataset`); (2)
+`pretrain_updates` gradient steps on D_expert; (3) online episodes, the expert driving with
+probability `expert_drive_prob`, into D_online, with `updates_per_step` × episode-length updates
+on mixed batches after each episode. Switches give the paper's ablations (docs/ga_ddpg.md).
+"""
+
+from __future__ import annotations
+
+import copy
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from tdrl import checkpoint
+from tdrl.config import check_run_settings
+from tdrl.envs import make_env
+from tdrl.envs.grasp import geometry as geo
+from tdrl.envs.grasp.expert import DartNoise, GraspExpert
+from tdrl.errors import ConfigError, UserError
+from tdrl.evaluation import Policy, episode_seed, evaluate_policy
+from tdrl.grasp_data import GraspBatch, GraspReplay, MixedSampler, obs_to_tensors, rollout
+from tdrl.logger import Progress
+from tdrl.nets import polyak_update
+from tdrl.pointnet import GraspActor, GraspCritic
+from tdrl.run import Run
+from tdrl.utils import resolve_device, rng_state, seed_everything, set_rng_state
+
+# ---- pose math (torch, batched, differentiable) ------------------------------------------
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """[v]× (B, 3, 3) of vectors (B, 3)."""
+    z = torch.zeros_like(v[:, 0])
+    return torch.stack([z, -v[:, 2], v[:, 1], v[:, 2], z, -v[:, 0], -v[:, 1], v[:, 0], z],
+                       dim=1).view(-1, 3, 3)
+
+
+def rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: R = I + (sin θ/θ) K + ((1 − cos θ)/θ²) K², K = [w]×; (B, 3) → (B, 3, 3).
+    Taylor terms below 1e-4 rad keep the gradient finite at w = 0."""
+    theta2 = (w * w).sum(dim=1, keepdim=True)[..., None]  # (B, 1, 1)
+    theta = theta2.clamp_min(1e-12).sqrt()
+    small = theta < 1e-4
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / theta2.clamp_min(1e-12))
+    k = skew(w)
+    return torch.eye(3, dtype=w.dtype, device=w.device) + a * k + b * (k @ k)
+
+
+def rot6d_to_matrix(x: torch.Tensor) -> torch.Tensor:
+    """6D rotation (B, 6) → R (B, 3, 3) by Gram–Schmidt of its two columns (Zhou et al. 2019)."""
+    b1 = F.normalize(x[:, :3], dim=1)
+    a2 = x[:, 3:6]
+    b2 = F.normalize(a2 - (b1 * a2).sum(dim=1, keepdim=True) * b1, dim=1)
+    return torch.stack([b1, b2, torch.cross(b1, b2, dim=1)], dim=2)
+
+
+def action_to_pose(act: torch.Tensor, max_translation: float, max_rotation: float
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Δ(a) as (R (B, 3, 3), t (B, 3)): the EE-frame delta a normalised action commands."""
+    return rotvec_to_matrix(act[:, 3:] * max_rotation), act[:, :3] * max_translation
+
+
+def goal_to_pose(goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Goal-head output (B, 9) = (t, 6D rotation) → (R, t)."""
+    return rot6d_to_matrix(goal[:, 3:]), goal[:, :3]
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of x over the rows where mask = 1 (0 if none: a batch without labels adds no loss)."""
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def pose_loss(rot_pred: torch.Tensor, t_pred: torch.Tensor, rot: torch.Tensor, t: torch.Tensor,
+              points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """L_POSE: mean over the control points p (P, 3) of ‖(R̂ p + t̂) − (R p + t)‖₁, averaged over
+    the labelled rows (mask (B,)). Metres; one number for translation and rotation errors."""
+    pred = points @ rot_pred.transpose(1, 2) + t_pred[:, None]  # (B, P, 3)
+    target = points @ rot.transpose(1, 2) + t[:, None]
+    return masked_mean((pred - target).abs().sum(dim=2).mean(dim=1), mask)
+
+
+def td_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
+              gamma: float) -> torch.Tensor:
+    """y = r + γ (1 − d) min_i Q_φi,targ(s', a'); q_targ_next (2, B) → (B,)."""
+    return rew + gamma * (1.0 - terminated) * q_targ_next.min(dim=0).values
+
+
+def actor_objective(l_bc: torch.Tensor, q_pi: torch.Tensor, l_aux: torch.Tensor,
+                    lam: float) -> torch.Tensor:
+    """L_π = (1 − λ) L_BC + λ (−mean Q_φ1(s, μ_θ(s))) + L_AUX^π."""
+    return (1.0 - lam) * l_bc - lam * q_pi.mean() + l_aux
+
+
+def critic_objective(q: torch.Tensor, y: torch.Tensor, l_aux: torch.Tensor) -> torch.Tensor:
+    """L_Q = Σ_i smoothL1(Q_φi(s, a), y) + L_AUX^Q; q (2, B), y (B,)."""
+    return F.smooth_l1_loss(q, y.expand_as(q), reduction="none").mean(dim=1).sum() + l_aux
+
+
+# ---- config ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Config:
+    env: str = "tdrl/PandaGrasp-v0"
+    """Gymnasium id of the grasping env (needs the grasp extra: pip install 'tdrl[grasp]')."""
+    env_kwargs: dict[str, Any] = field(default_factory=lambda: {
+        "num_points": 256, "include_gripper_points": True})
+    """Keyword arguments of the env (not `split`: see train_split / eval_split)."""
+    train_split: str = "train"
+    """Object split of the training env (expert data and online episodes)."""
+    eval_split: str = "test"
+    """Held-out object split of evaluation (also `tdrl eval`'s default without --split)."""
+    seed: int = 0
+    """Seed of networks, noise, replay sampling and every episode reset."""
+    total_steps: int = 20_000
+    """Online env steps (phase 3); with online=false, the same number of extra updates."""
+    expert_episodes: int = 3_000
+    """Offline expert episodes in D_expert (phase 1)."""
+    dataset: str | None = None
+    """A D_expert file (`expert_dataset.pt` of an earlier run) to load instead of collecting."""
+    dart_sigma: float = 0.1
+    """DART: std of Gaussian noise on executed expert actions (labels stay clean)."""
+    dart_push_prob: float = 0.05
+    """DART: probability per expert step of a uniform random push instead."""
+    pretrain_updates: int = 20_000
+    """Gradient steps on D_expert before the online phase (phase 2)."""
+    online: bool = True
+    """Collect online episodes (false: offline BC/RL on D_expert only)."""
+    expert_drive_prob: float = 0.5
+    """Probability that the expert (with DART noise) drives an online episode."""
+    dagger: bool = True
+    """Expert labels (action and goal) on learner-driven states."""
+    hindsight: bool = True
+    """Goal = final EE pose of a successful episode where no expert goal label exists."""
+    use_rl: bool = True
+    """TD3 critic and the λ(−Q) actor term (false: behaviour cloning only)."""
+    actor_aux: bool = True
+    """Goal-auxiliary loss on the actor's head."""
+    critic_aux: bool = True
+    """Goal-auxiliary loss on the critic's head."""
+    online_fraction: float = 0.5
+    """Share of every batch drawn from D_online (the rest from D_expert)."""
+    lam: float = 0.2
+    """λ: weight of −Q against L_BC in the actor loss."""
+    gamma: float = 0.95
+    """Discount factor γ."""
+    rho: float = 0.995
+    """Polyak factor ρ of the actor, critic and both encoders' targets."""
+    actor_lr: float = 3e-4
+    """Adam step size of the actor (encoder and heads)."""
+    critic_lr: float = 3e-4
+    """Adam step size of the critic (encoder and heads)."""
+    point_widths: tuple[int, ...] = (32, 64, 128)
+    """Widths of the per-point MLP of each PointNet encoder."""
+    actor_hidden: tuple[int, ...] = (256,)
+    """Hidden widths of the actor's action and goal heads."""
+    critic_hidden: tuple[int, ...] = (256,)
+    """Hidden widths of each Q head and the critic's goal head."""
+    critic_fusion: Literal["early", "late"] = "early"
+    """Where the critic sees a: broadcast to every point (early) or after the pool (late)."""
+    action_noise: float = 0.1
+    """σ of Gaussian exploration noise on learner actions (RL only)."""
+    target_noise: float = 0.2
+    """σ̃ of TD3's target policy smoothing noise."""
+    noise_clip: float = 0.5
+    """c: the smoothing noise is clipped to [−c, c]."""
+    policy_delay: int = 2
+    """Critic steps per actor and target update (TD3)."""
+    batch_size: int = 64
+    """Transitions per gradient step."""
+    updates_per_step: float = 1.0
+    """Gradient steps per online env step (done after each episode)."""
+    expert_buffer_size: int = 100_000
+    """Capacity of D_expert."""
+    online_buffer_size: int = 100_000
+    """Capacity of D_online (oldest steps are overwritten)."""
+    checkpoint_buffers: bool = True
+    """Store both buffers in checkpoints (exact resume; large files)."""
+    device: str = "cpu"
+    """cpu, cuda, cuda:N or auto."""
+    num_envs: int = 1
+    """Must be 1 (the expert labels one simulator)."""
+    eval_episodes: int = 50
+    """Episodes on eval_split at the end (0: none)."""
+    eval_every: int = 0
+    """Evaluate every this many online env steps (0: only at the end)."""
+    log_every: int = 500
+    """Log losses and episode stats every this many online env steps."""
+    checkpoint_every: int = 5_000
+    """Checkpoint every this many online env steps, at an episode end (0: only at the end)."""
+    threads: int = 1
+    """Torch intra-op threads (0 keeps torch's default)."""
+
+    def __post_init__(self) -> None:
+        check_run_settings(self)
+        if self.num_envs != 1:
+            raise ConfigError("ga_ddpg runs one env (the expert labels it); pass --num-envs 1")
+        if "split" in self.env_kwargs:
+            raise ConfigError("put the split in train_split / eval_split, not env_kwargs; "
+                              "pass --train-split train --eval-split test")
+        for name in ("expert_drive_prob", "online_fraction", "lam", "gamma"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.rho < 1.0:
+            raise ConfigError(f"rho must be in [0, 1), got {self.rho}; pass --rho 0.995")
+        if self.expert_episodes < 1 and self.dataset is None:
+            raise ConfigError("D_expert would be empty; pass --expert-episodes N or --dataset FILE")
+        for name in ("batch_size", "expert_buffer_size", "online_buffer_size", "policy_delay"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.pretrain_updates < 0 or self.updates_per_step < 0 or self.eval_every < 0:
+            raise ConfigError("pretrain_updates, updates_per_step and eval_every must be >= 0")
+        for name in ("point_widths", "actor_hidden", "critic_hidden"):
+            if not getattr(self, name) or min(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must list positive widths; pass --{name.replace('_', '-')} 64")
+
+
+# ---- the agent ---------------------------------------------------------------------------
+
+
+def frozen_copy(module: torch.nn.Module) -> torch.nn.Module:
+    """A target copy (encoder included): moved only by Polyak averaging, never by gradients."""
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
+
+
+class GADDPG:
+    """Actor (encoder, action head, goal head), critic (encoder, twin Q, goal head), targets."""
+
+    def __init__(self, cfg: Config, max_translation: float, max_rotation: float,
+                 device: torch.device | str = "cpu"):
+        self.cfg, self.max_t, self.max_r = cfg, max_translation, max_rotation
+        self.actor = GraspActor(cfg.point_widths, cfg.actor_hidden).to(device)
+        self.critic = GraspCritic(cfg.point_widths, cfg.critic_hidden, cfg.critic_fusion).to(device)
+        self.actor_targ, self.critic_targ = frozen_copy(self.actor), frozen_copy(self.critic)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr)
+        self.control_points = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32,
+                                              device=device)
+        self.n_updates = 0
+
+    def goal_loss(self, goal_pred: torch.Tensor, b: GraspBatch) -> torch.Tensor:
+        """L_AUX = L_POSE(ĝ, g) on the rows that have a goal label."""
+        rot, t = goal_to_pose(goal_pred)
+        return pose_loss(rot, t, b.goal[:, :3, :3], b.goal[:, :3, 3], self.control_points,
+                         b.has_goal)
+
+    def bc_loss(self, act: torch.Tensor, b: GraspBatch) -> torch.Tensor:
+        """L_BC = L_POSE(Δ(μ_θ(s)), Δ(a*)) on the rows with an expert label."""
+        rot, t = action_to_pose(act, self.max_t, self.max_r)
+        rot_star, t_star = action_to_pose(b.expert_act, self.max_t, self.max_r)
+        return pose_loss(rot, t, rot_star, t_star, self.control_points, b.has_expert)
+
+    def critic_step(self, b: GraspBatch) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        with torch.no_grad():  # y is a fixed regression target
+            mu_next = self.actor_targ(b.next_obs)
+            eps = (cfg.target_noise * torch.randn_like(mu_next)).clamp(-cfg.noise_clip,
+                                                                      cfg.noise_clip)
+            a2 = (mu_next + eps).clamp(-1.0, 1.0)
+            y = td_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), cfg.gamma)
+        q, goal_pred = self.critic.q_and_goal(b.obs, b.act)
+        l_aux = self.goal_loss(goal_pred, b) if cfg.critic_aux else torch.zeros(())
+        loss = critic_objective(q, y, l_aux)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_opt.step()
+        return {"loss/q": loss.detach() - l_aux.detach(), "loss/critic_aux": l_aux.detach(),
+                "debug/q1_mean": q[0].detach().mean(), "debug/y_mean": y.mean()}
+
+    def actor_step(self, b: GraspBatch, lam: float) -> dict[str, torch.Tensor]:
+        act, goal_pred = self.actor.act_and_goal(b.obs)
+        l_bc = self.bc_loss(act, b)
+        l_aux = self.goal_loss(goal_pred, b) if self.cfg.actor_aux else torch.zeros(())
+        q_pi = torch.zeros(())
+        if lam > 0.0:
+            # freeze φ so the actor step leaves the critic (and its grads) alone
+            self.critic.requires_grad_(False)
+            q_pi = self.critic(b.obs, act)[0]
+        loss = actor_objective(l_bc, q_pi, l_aux, lam)
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+        return {"loss/bc": l_bc.detach(), "loss/actor_aux": l_aux.detach(),
+                "loss/pi": loss.detach(), "debug/q_pi": q_pi.detach().mean()}
+
+    def update(self, b: GraspBatch) -> dict[str, torch.Tensor]:
+        """One critic step (RL) and, every policy_delay-th update, one actor step and the
+        Polyak updates of all four networks (encoders included)."""
+        self.n_updates += 1
+        info: dict[str, torch.Tensor] = {}
+        if self.cfg.use_rl:
+            info |= self.critic_step(b)
+            if self.n_updates % self.cfg.policy_delay:
+                return info
+        info |= self.actor_step(b, self.cfg.lam if self.cfg.use_rl else 0.0)
+        polyak_update(self.actor_targ, self.actor, self.cfg.rho)
+        if self.cfg.use_rl:
+            polyak_update(self.critic_targ, self.critic, self.cfg.rho)
+        return info
+
+    def policy(self, noise: float = 0.0) -> Policy:
+        def act(obs: dict[str, np.ndarray]) -> np.ndarray:
+            with torch.no_grad():
+                a = self.actor(obs_to_tensors(obs, self.control_points.device))[0]
+                if noise > 0.0:
+                    a = (a + noise * torch.randn_like(a)).clamp(-1.0, 1.0)
+            return a.cpu().numpy()
+        return act
+
+    _MODULES = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**{k: getattr(self, k).state_dict() for k in self._MODULES},
+                "n_updates": self.n_updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for k in self._MODULES:
+            getattr(self, k).load_state_dict(state[k])
+        self.n_updates = int(state["n_updates"])
+
+
+# ---- the loop ----------------------------------------------------------------------------
+
+
+def make_eval_env(cfg: Config, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
+    """The env on cfg.eval_split (held-out objects) unless `split` is passed explicitly."""
+    kwargs.setdefault("split", cfg.eval_split)
+    return make_env(cfg.env, render_mode=render_mode, **kwargs)
+
+
+def _buffers(cfg: Config, seed: int) -> tuple[GraspReplay, GraspReplay]:
+    n, gp = int(cfg.env_kwargs.get("num_points", 1024)), bool(
+        cfg.env_kwargs.get("include_gripper_points", False))
+    return (GraspReplay(cfg.expert_buffer_size, n, gp, seed=seed + 1),
+            GraspReplay(cfg.online_buffer_size, n, gp, seed=seed + 2))
+
+
+def train(cfg: Config, run: Run) -> dict[str, Any]:
+    rng = seed_everything(cfg.seed)
+    device = resolve_device(cfg.device)
+    env = make_env(cfg.env, split=cfg.train_split, **cfg.env_kwargs)
+    raw = env.unwrapped
+    if not hasattr(raw, "ee_pose"):
+        raise UserError(f"ga_ddpg needs tdrl/PandaGrasp-v0 (an expert), not {cfg.env}; use td3")
+    expert = GraspExpert(env)
+    dart = DartNoise(cfg.dart_sigma, cfg.dart_push_prob)
+    agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, device)
+    d_expert, d_online = _buffers(cfg, cfg.seed)
+    sampler = MixedSampler(d_expert, d_online, cfg.online_fraction)
+    counters = {"expert_episodes": 0, "expert_successes": 0, "pretrain_done": 0,
+                "online_episodes": 0, "update_credit": 0.0}
+    if run.resume_state is not None:
+        s = run.resume_state
+        agent.load_state_dict(s["agent"])
+        counters |= s["counters"]
+        if "d_expert" in s:
+            d_expert.load_state_dict(s["d_expert"])
+            d_online.load_state_dict(s["d_online"])
+        set_rng_state(rng, s["rng"])
+        torch.set_rng_state(s["torch_rng"])
+    step = run.start_step
+
+    def state() -> dict[str, Any]:
+        out = {"agent": agent.state_dict(), "counters": dict(counters), "rng": rng_state(rng),
+               "torch_rng": torch.get_rng_state()}
+        if cfg.checkpoint_buffers:
+            out |= {"d_expert": d_expert.state_dict(), "d_online": d_online.state_dict()}
+        return out
+
+    # phase 1: D_expert
+    if len(d_expert) == 0 and cfg.dataset is not None:
+        d_expert.load_state_dict(torch.load(cfg.dataset, weights_only=True))
+    elif len(d_expert) == 0 or counters["expert_episodes"] < cfg.expert_episodes:
+        bar = Progress(cfg.expert_episodes, "expert data", initial=counters["expert_episodes"],
+                       enabled=run.progress_enabled)
+        while counters["expert_episodes"] < cfg.expert_episodes:
+            i = counters["expert_episodes"]
+            ep = rollout(env, expert, episode_seed(cfg.seed, i, 2), rng, None, dart, True, False)
+            d_expert.add_episode(ep)
+            counters["expert_episodes"] += 1
+            counters["expert_successes"] += int(ep.success)
+            bar.update(i + 1, success=counters["expert_successes"] / (i + 1))
+        bar.close()
+        torch.save(d_expert.state_dict(), run.dir / "expert_dataset.pt")
+    # phase 2: pre-training on D_expert
+    if counters["pretrain_done"] < cfg.pretrain_updates:
+        bar = Progress(cfg.pretrain_updates, "pretrain", initial=counters["pretrain_done"],
+                       enabled=run.progress_enabled)
+        info: dict[str, torch.Tensor] = {}
+        while counters["pretrain_done"] < cfg.pretrain_updates:
+            info = agent.update(d_expert.sample(cfg.batch_size))
+            counters["pretrain_done"] += 1
+            if counters["pretrain_done"] % 200 == 0:
+                bar.update(counters["pretrain_done"], **info)
+        bar.close()
+        run.log(step, {f"pretrain/{k.split('/')[-1]}": v for k, v in info.items()})
+        run.save_checkpoint(step, state())
+
+    # phase 3: online episodes (or, offline, the same number of extra updates)
+    progress = run.progress(cfg.total_steps)
+    next_log = (step // cfg.log_every + 1) * cfg.log_every
+    next_ckpt = (step // cfg.checkpoint_every + 1) * cfg.checkpoint_every if cfg.checkpoint_every else 0
+    next_eval = (step // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else 0
+    stats: dict[str, list[float]] = {"train/episode_return": [], "train/episode_length": [],
+                                     "train/learner_success": [], "train/expert_success": []}
+    t0, step0 = time.perf_counter(), step
+    info = {}
+    while step < cfg.total_steps:
+        if cfg.online:
+            expert_drives = rng.random() < cfg.expert_drive_prob
+            policy = None if expert_drives else agent.policy(cfg.action_noise if cfg.use_rl else 0.0)
+            ep = rollout(env, expert, episode_seed(cfg.seed, counters["online_episodes"], 0), rng,
+                         policy, dart, cfg.dagger, cfg.hindsight)
+            d_online.add_episode(ep)
+            counters["online_episodes"] += 1
+            n_steps = len(ep)
+            stats["train/episode_return"].append(sum(ep.rew))
+            stats["train/episode_length"].append(n_steps)
+            stats["train/expert_success" if expert_drives else "train/learner_success"].append(
+                float(ep.success))
+        else:
+            n_steps = min(25, cfg.total_steps - step)
+        step += n_steps
+        counters["update_credit"] += cfg.updates_per_step * n_steps
+        while counters["update_credit"] >= 1.0:
+            info = agent.update(sampler.sample(cfg.batch_size))
+            counters["update_credit"] -= 1.0
+        if step >= next_log:
+            next_log += cfg.log_every
+            metrics: dict[str, Any] = {k: float(np.mean(v)) for k, v in stats.items() if v}
+            metrics["charts/sps"] = (step - step0) / (time.perf_counter() - t0)
+            run.log(step, metrics | info)
+            progress.update(step, **{k: v for k, v in metrics.items() if "success" in k})
+            stats = {k: [] for k in stats}
+        if next_eval and step >= next_eval:
+            next_eval += cfg.eval_every
+            run.log(step, _evaluate(cfg, agent, cfg.eval_episodes))
+        if next_ckpt and step >= next_ckpt:
+            next_ckpt += cfg.checkpoint_every
+            run.save_checkpoint(step, state())
+    progress.close()
+    env.close()
+    run.save_checkpoint(step, state())
+    summary: dict[str, Any] = {"steps": step, "updates": agent.n_updates,
+                               "expert_success": counters["expert_successes"]
+                               / max(counters["expert_episodes"], 1)}
+    if cfg.eval_episodes:
+        result = _evaluate(cfg, agent, cfg.eval_episodes)
+        run.log(step, result)
+        summary |= result
+    return summary
+
+
+def _evaluate(cfg: Config, agent: GADDPG, episodes: int) -> dict[str, float]:
+    result = evaluate_policy(make_eval_env(cfg, **cfg.env_kwargs), agent.policy(), episodes,
+                             seed=cfg.seed)
+    return {"eval/return_mean": result["return_mean"], "eval/return_std": result["return_std"],
+            "eval/success_rate": result["success_rate"],
+            "eval/success_stderr": result["success_stderr"]}
+
+
+def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
+    """Deterministic μ_θ(s) for one observation dict."""
+    cfg = payload["config"]
+    actor = GraspActor(tuple(cfg["point_widths"]), tuple(cfg["actor_hidden"]))
+    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    actor.to(device).eval()
+
+    def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
+        with torch.no_grad():
+            return actor(obs_to_tensors(obs, device))[0].cpu().numpy()
+    return policy
+
+
+def export_policy(run_dir: str | Path, out_dir: str | Path) -> Path:
+    """A small copy of a run (config.yaml, metrics.csv, last checkpoint without the buffers and
+    optimiser states) that `tdrl eval` can still evaluate, e.g. for `pretrained/ga_ddpg`."""
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    latest = checkpoint.latest_checkpoint(run_dir / "checkpoints")
+    if latest is None:
+        raise UserError(f"'{run_dir}' has no checkpoint to export")
+    payload = checkpoint.load(latest, algo="ga_ddpg")
+    agent = {k: v for k, v in payload["state"]["agent"].items() if not k.endswith("_opt")}
+    config = dict(payload["config"], checkpoint_buffers=False)
+    (out_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    for name in ("config.yaml", "metrics.csv", "meta.yaml"):
+        if (run_dir / name).exists():
+            shutil.copy(run_dir / name, out_dir / name)
+    return checkpoint.save(checkpoint.checkpoint_path(out_dir / "checkpoints", payload["step"]),
+                           "ga_ddpg", payload["step"], {"agent": agent}, config)
+
+
