@@ -1,0 +1,263 @@
+"""GA-DDPG: pose loss values, gradient isolation of the heads, hindsight goals, mixed sampling,
+save/load, and a tiny end-to-end run on the real PyBullet env."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tdrl.algos import ga_ddpg as gd
+from tdrl.envs.grasp import geometry as geo
+from tdrl.grasp_data import Episode, GraspBatch, GraspReplay, MixedSampler, PointObs, hindsight_goals
+
+CPS = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
+
+
+def _rotz(angle: float) -> np.ndarray:
+    return geo.rotvec_to_matrix(np.array([0.0, 0.0, angle]))
+
+
+def test_pose_loss_zero_for_identical_poses() -> None:
+    rot = torch.as_tensor(np.stack([_rotz(0.3), geo.rotvec_to_matrix([0.1, -0.2, 0.5])]),
+                          dtype=torch.float32)
+    t = torch.tensor([[0.1, 0.0, 0.2], [-0.3, 0.05, 0.0]])
+    loss = gd.pose_loss(rot, t, rot, t, CPS, torch.ones(2))
+    assert loss.item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_pose_loss_hand_computed_translation_and_rotation() -> None:
+    eye = torch.eye(3)[None]
+    # translation by (0.01, -0.02, 0.03): every point moves by |.|₁ = 0.06
+    loss = gd.pose_loss(eye, torch.tensor([[0.01, -0.02, 0.03]]), eye, torch.zeros(1, 3), CPS,
+                        torch.ones(1))
+    assert loss.item() == pytest.approx(0.06, rel=1e-5)
+    # rotation by π about z: (x, y, z) → (−x, −y, z); all control points have x = 0, so each
+    # point's L1 error is 2|y|: fingers and tips (|y| = 0.04) give 0.08, wrist and palm 0
+    rot = torch.as_tensor(_rotz(math.pi), dtype=torch.float32)[None]
+    loss = gd.pose_loss(rot, torch.zeros(1, 3), eye, torch.zeros(1, 3), CPS, torch.ones(1))
+    assert loss.item() == pytest.approx(4 * 0.08 / 6, rel=1e-5)
+    # agrees with the env's numpy helper on a random pair
+    a = geo.delta_matrix(np.array([0.02, 0.0, -0.01]), np.array([0.2, 0.1, -0.3]))
+    ta = torch.as_tensor(a, dtype=torch.float32)[None]
+    loss = gd.pose_loss(ta[:, :3, :3], ta[:, :3, 3], eye, torch.zeros(1, 3), CPS, torch.ones(1))
+    assert loss.item() == pytest.approx(geo.control_point_distance(a, np.eye(4)), rel=1e-5)
+
+
+def test_pose_loss_mask_ignores_unlabelled_rows() -> None:
+    eye = torch.eye(3).repeat(2, 1, 1)
+    t = torch.tensor([[0.01, 0.0, 0.0], [5.0, 5.0, 5.0]])
+    loss = gd.pose_loss(eye, t, eye, torch.zeros(2, 3), CPS, torch.tensor([1.0, 0.0]))
+    assert loss.item() == pytest.approx(0.01, rel=1e-5)
+
+
+def test_rotation_parameterisations_match_geometry() -> None:
+    w = torch.tensor([[0.3, -0.2, 0.9], [0.0, 0.0, 0.0], [1e-6, 0.0, 0.0]])
+    for wi, r in zip(w, gd.rotvec_to_matrix(w), strict=True):
+        np.testing.assert_allclose(r.numpy(), geo.rotvec_to_matrix(wi.numpy()), atol=1e-6)
+    w.requires_grad_(True)
+    gd.rotvec_to_matrix(w).sum().backward()
+    assert torch.isfinite(w.grad).all()  # finite at θ = 0
+    rot = gd.rot6d_to_matrix(torch.tensor([[2.0, 0.0, 0.0, 1.0, 3.0, 0.0]]))[0]
+    np.testing.assert_allclose(rot.numpy(), np.eye(3), atol=1e-6)
+    # a network output that is a true rotation's first two columns gives that rotation back
+    r = torch.as_tensor(geo.rotvec_to_matrix([0.4, 0.5, -0.6]), dtype=torch.float32)
+    six = torch.cat([r[:, 0], r[:, 1]])[None]
+    np.testing.assert_allclose(gd.rot6d_to_matrix(six)[0].numpy(), r.numpy(), atol=1e-6)
+
+
+def _cfg(**kw) -> gd.Config:
+    base = dict(point_widths=(8, 16), actor_hidden=(16,), critic_hidden=(16,), batch_size=4,
+                expert_episodes=1, policy_delay=1)
+    return gd.Config(**{**base, **kw})
+
+
+def _batch(b: int = 4, n: int = 10) -> GraspBatch:
+    g = torch.Generator().manual_seed(0)
+
+    def obs() -> PointObs:
+        return PointObs(0.1 * torch.randn(b, n, 3, generator=g), torch.rand(b, 1, generator=g),
+                        CPS.expand(b, 6, 3))
+    goal = torch.eye(4).repeat(b, 1, 1)
+    goal[:, :3, 3] = 0.1 * torch.randn(b, 3, generator=g)
+    return GraspBatch(obs(), torch.rand(b, 6, generator=g) * 2 - 1, torch.ones(b), obs(),
+                      torch.zeros(b), torch.rand(b, 6, generator=g) * 2 - 1, torch.ones(b), goal,
+                      torch.ones(b))
+
+
+def _grads(module: torch.nn.Module) -> dict[str, bool]:
+    return {n: p.grad is not None and bool(p.grad.abs().sum() > 0)
+            for n, p in module.named_parameters()}
+
+
+def test_actor_aux_gradients_reach_only_encoder_and_goal_head() -> None:
+    agent = gd.GADDPG(_cfg(), 0.03, math.radians(15))
+    b = _batch()
+    _, goal = agent.actor.act_and_goal(b.obs)
+    agent.goal_loss(goal, b).backward()
+    got = _grads(agent.actor)
+    assert all(v for n, v in got.items() if n.startswith(("encoder", "goal_head")))
+    assert not any(v for n, v in got.items() if n.startswith("action_head"))
+    assert all(p.grad is None for p in agent.critic.parameters())
+
+
+def test_critic_aux_gradients_reach_only_encoder_and_goal_head() -> None:
+    agent = gd.GADDPG(_cfg(), 0.03, math.radians(15))
+    b = _batch()
+    _, goal = agent.critic.q_and_goal(b.obs, b.act)
+    agent.goal_loss(goal, b).backward()
+    got = _grads(agent.critic)
+    assert all(v for n, v in got.items() if n.startswith(("encoder", "goal_head")))
+    assert not any(v for n, v in got.items() if n.startswith("q_heads"))
+    assert all(p.grad is None for p in agent.actor.parameters())
+
+
+def test_actor_step_leaves_critic_and_critic_step_leaves_actor() -> None:
+    agent = gd.GADDPG(_cfg(), 0.03, math.radians(15))
+    b = _batch()
+    critic_before = [p.clone() for p in agent.critic.parameters()]
+    agent.actor_step(b, lam=0.2)
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic.parameters())
+    assert all(torch.equal(a, c) for a, c in zip(critic_before, agent.critic.parameters(),
+                                                 strict=True))
+    actor_before = [p.clone() for p in agent.actor.parameters()]
+    agent.critic_step(b)
+    assert all(torch.equal(a, c) for a, c in zip(actor_before, agent.actor.parameters(),
+                                                 strict=True))
+    # targets (encoders included) are separate copies that gradients never touch
+    assert all(not p.requires_grad for p in agent.critic_targ.parameters())
+    assert agent.critic_targ.encoder is not agent.critic.encoder
+
+
+def test_early_fusion_critic_depends_on_action_per_point_and_late_fusion_too() -> None:
+    b = _batch()
+    for fusion in ("early", "late"):
+        critic = gd.GraspCritic((8, 16), (16,), fusion)
+        q1, q2 = critic(b.obs, b.act), critic(b.obs, -b.act)
+        assert q1.shape == (2, 4) and not torch.allclose(q1, q2)
+
+
+def test_gripper_points_reach_the_network() -> None:
+    actor = gd.GraspActor((8, 16), (16,))
+    b = _batch()
+    moved = PointObs(b.obs.points, b.obs.time_left, b.obs.gripper_points + 0.05)
+    assert not torch.allclose(actor(b.obs), actor(moved))
+
+
+def test_td_target_and_critic_objective_values() -> None:
+    y = gd.td_target(torch.tensor([1.0, 0.0]), torch.tensor([1.0, 0.0]),
+                     torch.tensor([[0.5, 0.8], [0.7, 0.6]]), gamma=0.95)
+    assert y.tolist() == pytest.approx([1.0, 0.95 * 0.6])
+    # smooth-L1 with β = 1: 0.5 x² below 1, |x| − 0.5 above; Σ over the two critics
+    q = torch.tensor([[0.6, 0.0], [3.0, 0.0]])
+    loss = gd.critic_objective(q, torch.zeros(2), torch.tensor(0.1))
+    assert loss.item() == pytest.approx((0.5 * 0.36) / 2 + (3.0 - 0.5) / 2 + 0.1)
+    assert gd.actor_objective(torch.tensor(2.0), torch.tensor([1.0, 3.0]), torch.tensor(0.5),
+                              0.2).item() == pytest.approx(0.8 * 2 - 0.2 * 2 + 0.5)
+
+
+def test_hindsight_goal_is_final_pose_relative_to_each_step() -> None:
+    rng = np.random.default_rng(0)
+    poses = np.stack([geo.delta_matrix(rng.normal(size=3), rng.normal(size=3)) for _ in range(5)])
+    final = geo.delta_matrix(np.array([0.5, 0.1, 0.2]), np.array([0.3, 0.0, 1.0]))
+    goals = hindsight_goals(poses, final)
+    for t in range(5):
+        np.testing.assert_allclose(goals[t], geo.invert(poses[t]) @ final, atol=1e-10)
+        np.testing.assert_allclose(poses[t] @ goals[t], final, atol=1e-10)  # reaches T_T
+    np.testing.assert_allclose(hindsight_goals(final[None], final)[0], np.eye(4), atol=1e-12)
+
+
+def _episode(n: int, value: float, points: int = 4) -> Episode:
+    obs = [{"points": np.full((points, 3), value, np.float32),
+            "time_left": np.array([1 - t / n], np.float32)} for t in range(n)]
+    return Episode(obs=obs, act=[np.full(6, value, np.float32)] * n, rew=[0.0] * (n - 1) + [1.0],
+                   expert_act=[None] * n, goal=[np.eye(4)] * n, ee_pose=[np.eye(4)] * n,
+                   final_obs={"points": np.zeros((points, 3), np.float32),
+                              "time_left": np.zeros(1, np.float32)})
+
+
+def test_replay_stores_episodes_with_next_obs_and_terminal_flag() -> None:
+    buf = GraspReplay(5, 4, gripper_points=True)
+    buf.add_episode(_episode(3, 0.5))
+    b = buf.batch(torch.arange(3))
+    assert b.terminated.tolist() == [0.0, 0.0, 1.0] and b.rew.tolist() == [0.0, 0.0, 1.0]
+    assert b.next_obs.time_left[:, 0].tolist() == pytest.approx([2 / 3, 1 / 3, 0.0])
+    assert b.has_expert.sum() == 0 and b.has_goal.sum() == 3
+    assert b.obs.gripper_points.shape == (3, 6, 3)
+    buf.add_episode(_episode(3, 0.25))  # wraps around: 6 steps into 5 slots
+    assert len(buf) == 5 and buf.pos == 1
+    assert buf.points[0, 0, 0].item() == pytest.approx(0.25)
+    clone = GraspReplay(5, 4, gripper_points=True)
+    clone.load_state_dict(buf.state_dict())
+    assert torch.equal(clone.sample_indices(8), buf.sample_indices(8))
+
+
+def test_mixed_sampler_honours_the_ratio() -> None:
+    expert, online = GraspReplay(100, 4, False, seed=1), GraspReplay(100, 4, False, seed=2)
+    expert.add_episode(_episode(20, 1.0))
+    sampler = MixedSampler(expert, online, online_fraction=0.25)
+    assert sampler.split(64) == (64, 0)  # nothing online yet: all expert
+    online.add_episode(_episode(20, -1.0))
+    for _ in range(5):
+        b = sampler.sample(64)
+        assert (b.act[:, 0] == -1.0).sum() == 16 and (b.act[:, 0] == 1.0).sum() == 48
+    assert MixedSampler(expert, online, 0.5).split(7) == (3, 4)
+
+
+def test_config_rejects_bad_values() -> None:
+    from tdrl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="train_split"):
+        gd.Config(env_kwargs={"split": "test"})
+    with pytest.raises(ConfigError, match="lam"):
+        gd.Config(lam=1.5)
+    with pytest.raises(ConfigError, match="num-envs"):
+        gd.Config(num_envs=2)
+
+
+TINY = dict(total_steps=40, expert_episodes=2, pretrain_updates=10, batch_size=8, eval_episodes=0,
+            log_every=20, checkpoint_every=0, point_widths=(8, 16), actor_hidden=(16,),
+            critic_hidden=(16,), env_kwargs={"num_points": 32, "include_gripper_points": True})
+
+
+def test_one_short_training_run_end_to_end(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    r = tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False, **TINY)
+    assert r.summary["steps"] >= 40 and r.summary["updates"] > 10
+    assert (tmp_path / "run" / "expert_dataset.pt").is_file()
+    payload = torch.load(sorted((tmp_path / "run" / "checkpoints").glob("*.pt"))[-1],
+                         weights_only=True)
+    assert payload["state"]["d_online"]["size"] >= 40
+    assert payload["state"]["d_expert"]["size"] > 0
+    # save/load: the stored policy gives the live actor's action
+    policy = gd.load_policy(payload)
+    obs = {"points": np.zeros((32, 3), np.float32), "time_left": np.ones(1, np.float32),
+           "gripper_points": geo.gripper_control_points().astype(np.float32)}
+    actor = gd.GraspActor((8, 16), (16,))
+    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    from tdrl.grasp_data import obs_to_tensors
+
+    np.testing.assert_allclose(policy(obs), actor(obs_to_tensors(obs))[0].detach().numpy())
+    # a slim export evaluates through the public API on the held-out split
+    gd.export_policy(tmp_path / "run", tmp_path / "slim")
+    result = tdrl.evaluate(tmp_path / "slim", episodes=1, env_kwargs={"split": "test"})
+    assert "success_rate" in result
+
+
+def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    first = tdrl.train("ga_ddpg", run_dir=tmp_path / "a", progress=False, verbose=False,
+                       **{**TINY, "total_steps": 20})
+    resumed = tdrl.train(resume=tmp_path / "a", total_steps=45, progress=False, verbose=False)
+    assert resumed.summary["steps"] >= 45 > first.summary["steps"]
+    # an offline ablation on the saved dataset collects nothing and does the same update budget
+    off = tdrl.train("ga_ddpg", run_dir=tmp_path / "b", progress=False, verbose=False,
+                     **{**TINY, "online": False, "use_rl": False, "actor_aux": False,
+                        "critic_aux": False, "dataset": str(tmp_path / "a" / "expert_dataset.pt")})
+    assert off.summary["updates"] == 10 + 40
