@@ -206,6 +206,21 @@ def test_mixed_sampler_honours_the_ratio() -> None:
     assert MixedSampler(expert, online, 0.5).split(7) == (3, 4)
 
 
+def test_bc_update_learns_a_point_dependent_action() -> None:
+    # the expert action is the cloud's per-axis maximum (a max-pool can represent it): BC must
+    # fit it on a fixed batch
+    torch.manual_seed(0)
+    agent = gd.GADDPG(_cfg(use_rl=False, actor_aux=False, critic_aux=False, actor_lr=3e-3,
+                           point_widths=(32, 32), actor_hidden=(32,)), 0.03, math.radians(15))
+    b = _batch(b=32)
+    target = (b.obs.points.max(dim=1).values * 4).clamp(-1, 1)
+    b = b._replace(expert_act=torch.cat([target, torch.zeros(32, 3)], dim=1))
+    first = agent.update(b)["loss/bc"].item()
+    for _ in range(200):
+        last = agent.update(b)["loss/bc"].item()
+    assert last < 0.2 * first
+
+
 def test_config_rejects_bad_values() -> None:
     from tdrl.errors import ConfigError
 
@@ -217,9 +232,11 @@ def test_config_rejects_bad_values() -> None:
         gd.Config(num_envs=2)
 
 
+# short episodes and a small camera keep the PyBullet part of these runs to a few seconds
 TINY = dict(total_steps=40, expert_episodes=2, pretrain_updates=10, batch_size=8, eval_episodes=0,
             log_every=20, checkpoint_every=0, point_widths=(8, 16), actor_hidden=(16,),
-            critic_hidden=(16,), env_kwargs={"num_points": 32, "include_gripper_points": True})
+            critic_hidden=(16,), env_kwargs={"num_points": 32, "include_gripper_points": True,
+                                              "camera_size": 48, "horizon": 10})
 
 
 def test_one_short_training_run_end_to_end(tmp_path) -> None:
@@ -232,6 +249,7 @@ def test_one_short_training_run_end_to_end(tmp_path) -> None:
     payload = torch.load(sorted((tmp_path / "run" / "checkpoints").glob("*.pt"))[-1],
                          weights_only=True)
     assert payload["state"]["d_online"]["size"] >= 40
+    assert payload["state"]["counters"]["online_episodes"] >= 4  # horizon 10
     assert payload["state"]["d_expert"]["size"] > 0
     # save/load: the stored policy gives the live actor's action
     policy = gd.load_policy(payload)
@@ -256,6 +274,16 @@ def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
                        **{**TINY, "total_steps": 20})
     resumed = tdrl.train(resume=tmp_path / "a", total_steps=45, progress=False, verbose=False)
     assert resumed.summary["steps"] >= 45 > first.summary["steps"]
+    # resume is exact: same data, same updates, same weights as one uninterrupted run
+    whole = tdrl.train("ga_ddpg", run_dir=tmp_path / "c", progress=False, verbose=False,
+                       **{**TINY, "total_steps": 45})
+    assert whole.summary["steps"] == resumed.summary["steps"]
+
+    def actor(run: str) -> dict:
+        last = sorted((tmp_path / run / "checkpoints").glob("*.pt"))[-1]
+        return torch.load(last, weights_only=True)["state"]["agent"]["actor"]
+    for (k, a), b in zip(actor("a").items(), actor("c").values(), strict=True):
+        assert torch.equal(a, b), k
     # an offline ablation on the saved dataset collects nothing and does the same update budget
     off = tdrl.train("ga_ddpg", run_dir=tmp_path / "b", progress=False, verbose=False,
                      **{**TINY, "online": False, "use_rl": False, "actor_aux": False,
