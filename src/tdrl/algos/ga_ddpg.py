@@ -468,9 +468,9 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     progress.close()
     env.close()
     run.save_checkpoint(step, state())
-    summary: dict[str, Any] = {"steps": step, "updates": agent.n_updates,
-                               "expert_success": counters["expert_successes"]
-                               / max(counters["expert_episodes"], 1)}
+    summary: dict[str, Any] = {"steps": step, "updates": agent.n_updates}
+    if counters["expert_episodes"]:  # none when D_expert was loaded from `dataset`
+        summary["expert_success"] = counters["expert_successes"] / counters["expert_episodes"]
     if cfg.eval_episodes:
         result = _evaluate(cfg, agent, cfg.eval_episodes)
         run.log(step, result)
