@@ -9,6 +9,7 @@ expert_episodes: 3_000
 dart_sigma: 0.1
 dart_push_prob: 0.05
 pretrain_updates: 20_000
+pretrain_lam: 0.0
 total_steps: 15_000
 expert_drive_prob: 0.5
 online_fraction: 0.5

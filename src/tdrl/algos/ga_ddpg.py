@@ -148,6 +148,10 @@ class Config:
     """DART: probability per expert step of a uniform random push instead."""
     pretrain_updates: int = 20_000
     """Gradient steps on D_expert before the online phase (phase 2)."""
+    pretrain_lam: float = 0.0
+    """λ during pre-training: 0 pre-trains the actor by BC (+ aux) alone, as the paper does;
+    the critic still learns TD (+ aux). A Q fitted on expert-only data rewards out-of-data
+    actions, and λ(−Q) then pulls the actor away from the demonstrations."""
     online: bool = True
     """Collect online episodes (false: offline BC/RL on D_expert only)."""
     expert_drive_prob: float = 0.5
@@ -222,7 +226,7 @@ class Config:
         if "split" in self.env_kwargs:
             raise ConfigError("put the split in train_split / eval_split, not env_kwargs; "
                               "pass --train-split train --eval-split test")
-        for name in ("expert_drive_prob", "online_fraction", "lam", "gamma"):
+        for name in ("expert_drive_prob", "online_fraction", "lam", "pretrain_lam", "gamma"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 <= self.rho < 1.0:
@@ -310,16 +314,17 @@ class GADDPG:
         return {"loss/bc": l_bc.detach(), "loss/actor_aux": l_aux.detach(),
                 "loss/pi": loss.detach(), "debug/q_pi": q_pi.detach().mean()}
 
-    def update(self, b: GraspBatch) -> dict[str, torch.Tensor]:
-        """One critic step (RL) and, every policy_delay-th update, one actor step and the
-        Polyak updates of all four networks (encoders included)."""
+    def update(self, b: GraspBatch, lam: float | None = None) -> dict[str, torch.Tensor]:
+        """One critic step (RL) and, every policy_delay-th update, one actor step (weight λ,
+        cfg.lam unless given) and the Polyak updates of all four networks (encoders included)."""
         self.n_updates += 1
         info: dict[str, torch.Tensor] = {}
         if self.cfg.use_rl:
             info |= self.critic_step(b)
             if self.n_updates % self.cfg.policy_delay:
                 return info
-        info |= self.actor_step(b, self.cfg.lam if self.cfg.use_rl else 0.0)
+        lam = self.cfg.lam if lam is None else lam
+        info |= self.actor_step(b, lam if self.cfg.use_rl else 0.0)
         polyak_update(self.actor_targ, self.actor, self.cfg.rho)
         if self.cfg.use_rl:
             polyak_update(self.critic_targ, self.critic, self.cfg.rho)
@@ -415,7 +420,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                        enabled=run.progress_enabled)
         info: dict[str, torch.Tensor] = {}
         while counters["pretrain_done"] < cfg.pretrain_updates:
-            info = agent.update(d_expert.sample(cfg.batch_size))
+            info |= agent.update(d_expert.sample(cfg.batch_size), lam=cfg.pretrain_lam)
             counters["pretrain_done"] += 1
             if counters["pretrain_done"] % 200 == 0:
                 bar.update(counters["pretrain_done"], **info)
@@ -450,7 +455,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
         step += n_steps
         counters["update_credit"] += cfg.updates_per_step * n_steps
         while counters["update_credit"] >= 1.0:
-            info = agent.update(sampler.sample(cfg.batch_size))
+            info |= agent.update(sampler.sample(cfg.batch_size))  # keep the last actor losses too
             counters["update_credit"] -= 1.0
         if step >= next_log:
             next_log += cfg.log_every
