@@ -142,3 +142,39 @@ def test_cli_bench_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--episodes", "1", "--num-points", "32", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert 1 <= result["steps"] <= 25 and result["steps_per_cpu_s"] > 0
+
+
+def test_collect_writes_a_loadable_npz_dataset(tmp_path, capsys):
+    import json
+
+    from tdrl.envs.grasp.cli import main
+    from tdrl.envs.grasp.collect import as_replay_state, load_demonstrations
+    from tdrl.grasp_data import GraspReplay
+
+    out = tmp_path / "demos.npz"
+    assert main(["collect", "--episodes", "2", "--split", "train", "--seed", "3",
+                 "--num-points", "64", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    data = load_demonstrations(out)
+    steps = int(data["episode_length"].sum())
+    assert summary["steps"] == steps == len(data["rew"]) and data["points"].shape == (steps, 64, 3)
+    assert data["terminated"][data["episode_start"] + data["episode_length"] - 1].all()
+    assert data["has_expert"].all() and data["has_goal"].all()  # every expert step is labelled
+    assert data["rew"].sum() == data["episode_success"].sum()  # sparse: 1 only on lifted ends
+    replay = GraspReplay(steps, 64, False)
+    replay.load_state_dict(as_replay_state(data))
+    assert len(replay) == steps
+
+
+def test_load_demonstrations_refuses_other_files(tmp_path):
+    import numpy as np
+    import pytest
+
+    from tdrl.envs.grasp.collect import load_demonstrations
+    from tdrl.errors import UserError
+
+    np.savez(tmp_path / "other.npz", x=np.ones(3))
+    with pytest.raises(UserError, match="not a tdrl-grasp-demos-v1"):
+        load_demonstrations(tmp_path / "other.npz")
+    with pytest.raises(UserError, match="does not exist"):
+        load_demonstrations(tmp_path / "missing.npz")

@@ -4,6 +4,8 @@
 rolls out the privileged expert and reports its success rate and speed.
 ``tdrl grasp bench --episodes N [--num-points P] [--json]`` times the env alone (random
 actions drifting towards the object), separating step, reset and CPU time.
+``tdrl grasp collect --episodes N --out DATA.npz [--split S] [--noise σ]`` writes expert
+demonstrations (observations, actions, expert labels, goal poses, success) as a `.npz`.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +34,17 @@ def _parser() -> argparse.ArgumentParser:
                         help="DART noise: std of Gaussian noise on executed actions")
     expert.add_argument("--num-points", type=int, default=1024, help="points per observation")
     expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    collect = sub.add_parser("collect", help="write expert demonstrations to a .npz dataset")
+    collect.add_argument("--episodes", type=int, default=100, help="episodes to run (≥ 1)")
+    collect.add_argument("--out", type=Path, required=True, help="the .npz file to write")
+    collect.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
+    collect.add_argument("--seed", type=int, default=0, help="episode i uses reset(seed=S + i)")
+    collect.add_argument("--noise", type=float, default=0.0,
+                         help="DART noise on executed actions (labels stay clean)")
+    collect.add_argument("--num-points", type=int, default=1024, help="points per observation")
+    collect.add_argument("--gripper-points", action="store_true",
+                         help="observe the gripper's control points too")
+    collect.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     bench = sub.add_parser("bench", help="time env steps and resets under random actions")
     bench.add_argument("--episodes", type=int, default=20, help="episodes to run (≥ 1)")
     bench.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
@@ -97,6 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.noise < 0.0:
         return _user_error(f"--noise must be ≥ 0 (a standard deviation), got {args.noise}")
 
+    if args.command == "collect":
+        return _collect(args)
+
     from tdrl.envs.grasp.expert import run_expert_episodes  # imports pybullet: only when used
 
     result = run_expert_episodes(args.split, args.episodes, args.seed, noise=args.noise,
@@ -108,6 +125,21 @@ def main(argv: list[str] | None = None) -> int:
               f"{result['episodes']} episodes, {result['mean_steps']:.1f} steps/episode, "
               f"{result['steps_per_s']:.0f} env steps/s ({result['steps_per_cpu_s']:.0f} per "
               f"CPU-second), {result['expert_ms']:.2f} ms/label")
+    return 0
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from tdrl.envs.grasp.collect import collect_demonstrations, save_demonstrations
+
+    data = collect_demonstrations(args.episodes, args.split, args.seed, args.noise,
+                                  args.num_points, args.gripper_points, progress=not args.json)
+    path = save_demonstrations(args.out, data)
+    result = {"out": str(path), "episodes": args.episodes, "steps": len(data["rew"]),
+              "success_rate": float(data["episode_success"].mean()), "split": args.split,
+              "noise": args.noise}
+    print(json.dumps(result) if args.json else
+          f"wrote {result['steps']} steps of {args.episodes} expert episodes to {path} "
+          f"(success {result['success_rate']:.1%})")
     return 0
 
 
