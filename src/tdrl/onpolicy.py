@@ -439,3 +439,20 @@ def rms_from_state(state: dict[str, Any] | None) -> RunningMeanStd | None:
     rms.load_state_dict({k: (v.numpy() if isinstance(v, torch.Tensor) else v)
                          for k, v in state.items()})
     return rms
+
+
+def evaluate_and_log(cfg: Any, run: Any, step: int, policy: nn.Module, info: SpaceInfo,
+                     collector: Collector) -> dict[str, float]:
+    """Whole-episode evaluation of the deterministic policy (with the run's obs normaliser),
+    logged as eval/return_mean and eval/return_std at `step`."""
+    from tdrl.envs import make_env
+    from tdrl.evaluation import evaluate_policy
+
+    if not cfg.eval_episodes:
+        return {}
+    env = make_env(cfg.env, **cfg.env_kwargs)
+    result = evaluate_policy(env, deterministic_policy(policy, info, collector.obs_rms),
+                             cfg.eval_episodes, seed=cfg.seed)
+    run.log(step, {"eval/return_mean": result["return_mean"],
+                   "eval/return_std": result["return_std"]})
+    return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}

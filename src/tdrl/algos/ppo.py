@@ -19,16 +19,16 @@ from typing import Any, Literal
 import torch
 
 from tdrl.config import check_run_settings
-from tdrl.envs import make_env
 from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError
-from tdrl.evaluation import Policy, evaluate_policy
+from tdrl.evaluation import Policy
 from tdrl.onpolicy import (
     Collector,
     Rollout,
     SpaceInfo,
     clip_grad_norm,
     deterministic_policy,
+    evaluate_and_log,
     gae,
     make_policy,
     make_value,
@@ -267,7 +267,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
             run.log(step, metrics)
         if cfg.eval_every and step - last_eval >= cfg.eval_every and step < cfg.total_steps:
             last_eval = step
-            _evaluate(cfg, run, step, policy, info, collector)
+            evaluate_and_log(cfg, run, step, policy, info, collector)
         progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
         if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every:
             last_ckpt = step
@@ -277,19 +277,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     run.save_checkpoint(step, state())
     summary: dict[str, Any] = {"updates": iteration,
                                "train_return": run.last_logged.get("train/episode_return")}
-    return summary | _evaluate(cfg, run, step, policy, info, collector)
+    return summary | evaluate_and_log(cfg, run, step, policy, info, collector)
 
-
-def _evaluate(cfg: Config, run: Run, step: int, policy: torch.nn.Module, info: SpaceInfo,
-              collector: Collector) -> dict[str, float]:
-    if not cfg.eval_episodes:
-        return {}
-    env = make_env(cfg.env, **cfg.env_kwargs)
-    result = evaluate_policy(env, deterministic_policy(policy, info, collector.obs_rms),
-                             cfg.eval_episodes, seed=cfg.seed)
-    run.log(step, {"eval/return_mean": result["return_mean"],
-                   "eval/return_std": result["return_std"]})
-    return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:

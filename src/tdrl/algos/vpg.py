@@ -24,16 +24,16 @@ from typing import Any, Literal
 import torch
 
 from tdrl.config import check_run_settings
-from tdrl.envs import make_env
 from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError
-from tdrl.evaluation import Policy, evaluate_policy
+from tdrl.evaluation import Policy
 from tdrl.onpolicy import (
     Collector,
     Rollout,
     clip_grad_norm,
     deterministic_policy,
     episode_return,
+    evaluate_and_log,
     gae,
     make_policy,
     make_value,
@@ -244,7 +244,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
             run.log(step, metrics)
         if cfg.eval_every and step - last_eval >= cfg.eval_every and step < cfg.total_steps:
             last_eval = step
-            _evaluate(cfg, run, step, policy, info, collector)
+            evaluate_and_log(cfg, run, step, policy, info, collector)
         progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
         if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every:
             last_ckpt = step
@@ -255,20 +255,9 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     summary: dict[str, Any] = {"updates": iteration,
                                "train_return": run.last_logged.get("train/episode_return")}
     if cfg.eval_episodes:
-        summary |= _evaluate(cfg, run, step, policy, info, collector)
+        summary |= evaluate_and_log(cfg, run, step, policy, info, collector)
     return summary
 
-
-def _evaluate(cfg: Config, run: Run, step: int, policy: torch.nn.Module, info: Any,
-              collector: Collector) -> dict[str, float]:
-    if not cfg.eval_episodes:
-        return {}
-    env = make_env(cfg.env, **cfg.env_kwargs)
-    result = evaluate_policy(env, deterministic_policy(policy, info, collector.obs_rms),
-                             cfg.eval_episodes, seed=cfg.seed)
-    run.log(step, {"eval/return_mean": result["return_mean"],
-                   "eval/return_std": result["return_std"]})
-    return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
