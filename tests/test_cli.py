@@ -102,3 +102,9 @@ def test_eval_records_videos(capsys):
     code, out, _ = run_cli(capsys, "eval", "v", "--episodes", "2", "--video", "clips")
     assert code == 0 and "return 1.000" in out
     assert len(list(Path("clips").glob("*.mp4"))) == 2
+
+
+def test_refused_run_leaves_no_empty_run_dir(capsys):
+    assert_user_error(capsys, ["train", "q_learning", "--env", "CartPole-v1", "--no-preset"],
+                      "needs Discrete")
+    assert not Path("runs").exists() or not any(Path("runs").iterdir())

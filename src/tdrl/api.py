@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +80,7 @@ def train(algo: str | None = None, env: str | None = None, *, config: str | Path
             raise UserError("name an algorithm, e.g. `tdrl train q_learning`, or pass --resume RUN_DIR")
         spec = get_algo(algo)
         cfg = resolve_config(algo, env, config, use_preset=use_preset, notes=notes, **overrides)
+        fresh_dir = run_dir is None or not Path(run_dir).exists()
         run = Run.open(algo, cfg, Path(run_dir) if run_dir else None, progress=progress)
     if verbose:
         for note in notes:
@@ -90,6 +92,13 @@ def train(algo: str | None = None, env: str | None = None, *, config: str | Path
     except KeyboardInterrupt:
         run.close()
         raise UserError(f"interrupted; continue with: tdrl train --resume {run.dir}") from None
+    except UserError:
+        run.close()
+        # refused before any checkpoint (e.g. an unsupported action space): leave no empty run
+        if resume is None and fresh_dir and run.start_step == 0 and \
+                checkpoint.latest_checkpoint(run.checkpoint_dir) is None:
+            shutil.rmtree(run.dir, ignore_errors=True)
+        raise
     run.close()
     return TrainResult(run_dir=run.dir, config=cfg, summary=summary)
 
