@@ -108,3 +108,13 @@ def test_refused_run_leaves_no_empty_run_dir(capsys):
     assert_user_error(capsys, ["train", "q_learning", "--env", "CartPole-v1", "--no-preset"],
                       "needs Discrete")
     assert not Path("runs").exists() or not any(Path("runs").iterdir())
+
+
+def test_resume_with_an_override_extends_the_run(capsys):
+    assert run_cli(capsys, "train", "q_learning", "--total-steps", "2000", "--run-dir", "ext",
+                   "--quiet")[0] == 0
+    code, out, err = run_cli(capsys, "train", "--resume", "ext", "--total-steps", "3000", "--quiet")
+    assert code == 0, err
+    assert "resuming ext from step 2000" in out
+    steps = [int(line.split(",")[0]) for line in Path("ext/metrics.csv").read_text().splitlines()[1:]]
+    assert max(steps) == 3000

@@ -65,8 +65,10 @@ def cmd_train(argv: list[str]) -> int:
     from tdrl.registry import ALGOS, get_algo
     from tdrl.run import read_run_config
 
-    first, _ = _train_parser(None, None, None).parse_known_args(argv)
-    algo = first.algo
+    # the algorithm is the first word; config flags are unknown to this first pass, so argparse
+    # must not get the chance to take a flag's value ("--total-steps 500") for the positional
+    algo = argv[0] if argv and not argv[0].startswith("-") else None
+    first, _ = _train_parser(None, None, None).parse_known_args(argv[1:] if algo else argv)
     if algo is None and first.resume is not None:
         algo = read_run_config(first.resume)[0]
     if algo is None:
