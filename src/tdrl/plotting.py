@@ -51,7 +51,8 @@ def plot_learning_curves(run_dirs: list[Path], out: Path, metric: str | None = N
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, curves in groups.items():
         if len(curves) == 1:
-            ax.plot(*curves[0], label=label)
+            marker = "o" if len(curves[0][0]) < 20 else None  # a lone final eval stays visible
+            ax.plot(*curves[0], label=label, marker=marker)
             continue
         grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 200)
         ys = np.stack([np.interp(grid, x, y) for x, y in curves])
