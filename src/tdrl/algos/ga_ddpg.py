@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from tdrl import checkpoint
-from tdrl.config import check_run_settings
+from tdrl.config import check_run_settings, save_yaml
 from tdrl.envs import make_env
 from tdrl.envs.grasp import geometry as geo
 from tdrl.envs.grasp.expert import DartNoise, GraspExpert
@@ -504,20 +504,25 @@ def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     return policy
 
 
-def export_policy(run_dir: str | Path, out_dir: str | Path) -> Path:
-    """A small copy of a run (config.yaml, metrics.csv, last checkpoint without the buffers and
-    optimiser states) that `tdrl eval` can still evaluate, e.g. for `pretrained/ga_ddpg`."""
+def export_policy(run_dir: str | Path, out_dir: str | Path,
+                  checkpoint_file: str | Path | None = None) -> Path:
+    """A small copy of a run (config.yaml, metrics.csv, its last checkpoint or
+    `checkpoint_file`, without the buffers and optimiser states) that `tdrl eval` can still
+    evaluate, e.g. for `pretrained/ga_ddpg`."""
     run_dir, out_dir = Path(run_dir), Path(out_dir)
-    latest = checkpoint.latest_checkpoint(run_dir / "checkpoints")
+    latest = (Path(checkpoint_file) if checkpoint_file is not None
+              else checkpoint.latest_checkpoint(run_dir / "checkpoints"))
     if latest is None:
         raise UserError(f"'{run_dir}' has no checkpoint to export")
     payload = checkpoint.load(latest, algo="ga_ddpg")
     agent = {k: v for k, v in payload["state"]["agent"].items() if not k.endswith("_opt")}
-    config = dict(payload["config"], checkpoint_buffers=False)
+    # the dataset path of the training machine means nothing elsewhere
+    config = dict(payload["config"], checkpoint_buffers=False, dataset=None)
     (out_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-    for name in ("config.yaml", "metrics.csv", "meta.yaml"):
+    for name in ("metrics.csv", "meta.yaml"):
         if (run_dir / name).exists():
             shutil.copy(run_dir / name, out_dir / name)
+    save_yaml(out_dir / "config.yaml", {"algo": "ga_ddpg", **config})
     return checkpoint.save(checkpoint.checkpoint_path(out_dir / "checkpoints", payload["step"]),
                            "ga_ddpg", payload["step"], {"agent": agent}, config)
 

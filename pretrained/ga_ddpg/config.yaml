@@ -1,0 +1,53 @@
+algo: ga_ddpg
+env: tdrl/PandaGrasp-v0
+env_kwargs:
+  num_points: 256
+  include_gripper_points: true
+train_split: train
+eval_split: test
+seed: 0
+total_steps: 1000
+expert_episodes: 3000
+dataset: null
+dart_sigma: 0.1
+dart_push_prob: 0.05
+pretrain_updates: 2000
+pretrain_lam: 0.0
+online: true
+expert_drive_prob: 0.5
+dagger: true
+hindsight: true
+use_rl: false
+actor_aux: false
+critic_aux: false
+online_fraction: 0.5
+lam: 0.2
+gamma: 0.95
+rho: 0.995
+actor_lr: 0.0003
+critic_lr: 0.0003
+point_widths:
+- 32
+- 64
+- 128
+actor_hidden:
+- 256
+critic_hidden:
+- 256
+critic_fusion: early
+action_noise: 0.1
+target_noise: 0.2
+noise_clip: 0.5
+policy_delay: 2
+batch_size: 64
+updates_per_step: 1.0
+expert_buffer_size: 100000
+online_buffer_size: 100000
+checkpoint_buffers: false
+device: cpu
+num_envs: 1
+eval_episodes: 0
+eval_every: 5000
+log_every: 250
+checkpoint_every: 500
+threads: 1
