@@ -164,6 +164,11 @@ def test_collect_writes_a_loadable_npz_dataset(tmp_path, capsys):
     replay = GraspReplay(steps, 64, False)
     replay.load_state_dict(as_replay_state(data))
     assert len(replay) == steps
+    from tdrl.algos.ga_ddpg import load_expert_dataset  # GA-DDPG's --dataset takes the file
+
+    again = GraspReplay(steps, 64, False)
+    again.load_state_dict(load_expert_dataset(out))
+    assert bool((again.act == replay.act).all())
 
 
 def test_load_demonstrations_refuses_other_files(tmp_path):
@@ -178,3 +183,10 @@ def test_load_demonstrations_refuses_other_files(tmp_path):
         load_demonstrations(tmp_path / "other.npz")
     with pytest.raises(UserError, match="does not exist"):
         load_demonstrations(tmp_path / "missing.npz")
+    from tdrl.algos.ga_ddpg import load_expert_dataset
+
+    with pytest.raises(UserError, match="does not exist"):
+        load_expert_dataset(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(UserError, match="not a readable"):
+        load_expert_dataset(tmp_path / "junk.pt")

@@ -401,7 +401,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
 
     # phase 1: D_expert
     if len(d_expert) == 0 and cfg.dataset is not None:
-        d_expert.load_state_dict(torch.load(cfg.dataset, weights_only=True))
+        d_expert.load_state_dict(load_expert_dataset(Path(cfg.dataset), cfg.seed))
     elif len(d_expert) == 0 or counters["expert_episodes"] < cfg.expert_episodes:
         bar = Progress(cfg.expert_episodes, "expert data", initial=counters["expert_episodes"],
                        enabled=run.progress_enabled)
@@ -527,3 +527,17 @@ def export_policy(run_dir: str | Path, out_dir: str | Path,
                            "ga_ddpg", payload["step"], {"agent": agent}, config)
 
 
+def load_expert_dataset(path: Path, seed: int = 0) -> dict[str, Any]:
+    """D_expert from `tdrl grasp collect`'s .npz or an earlier run's `expert_dataset.pt`."""
+    from tdrl.envs.grasp.collect import as_replay_state, load_demonstrations
+
+    if path.suffix == ".npz":
+        return as_replay_state(load_demonstrations(path), seed)
+    if not path.is_file():
+        raise UserError(f"dataset '{path}' does not exist; pass an expert_dataset.pt of an earlier "
+                        f"run or a file written by `tdrl grasp collect`")
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as e:  # tampered or truncated: never unpickle objects, say what is wrong
+        raise UserError(f"dataset '{path}' is not a readable tdrl dataset ({type(e).__name__}); "
+                        f"write one with `tdrl grasp collect`") from e
