@@ -58,3 +58,13 @@ def test_vector_env_stores_true_final_obs_and_no_fake_transitions():
     # CartPole moves a little each step: no stored s' is a freshly reset state far from s
     gap = (buf.next_obs[: len(buf)] - buf.obs[: len(buf)]).abs().max(dim=1).values
     assert float(gap.max()) < 0.5
+
+
+def test_a_slab_that_crosses_the_end_wraps_to_the_front():
+    buf = ReplayBuffer(5, (1,), ())
+    buf.add(np.zeros((4, 1)), np.zeros(4), np.arange(4.0), np.zeros((4, 1)), np.zeros(4))
+    buf.add(np.ones((3, 1)), np.ones(3), np.array([10.0, 11.0, 12.0]), np.ones((3, 1)),
+            np.array([0, 0, 1]))
+    assert buf.rew.tolist() == [11.0, 12.0, 2.0, 3.0, 10.0]
+    assert buf.terminated.tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
+    assert buf.pos == 2 and len(buf) == 5

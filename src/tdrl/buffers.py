@@ -64,14 +64,23 @@ class ReplayBuffer:
             terminated: np.ndarray) -> None:
         """Store N transitions; `next_obs` must be the true s' (final obs at episode ends)."""
         n = len(rew)
-        idx = (self.pos + torch.arange(n)) % self.capacity
-        store = self.obs.device
-        self.obs[idx] = torch.as_tensor(np.asarray(obs), device=store).to(self.obs.dtype)
-        self.next_obs[idx] = torch.as_tensor(np.asarray(next_obs), device=store).to(self.obs.dtype)
-        self.act[idx] = torch.as_tensor(np.asarray(act), device=store).to(self.act.dtype).reshape(
-            n, *self.act.shape[1:])
-        self.rew[idx] = torch.as_tensor(np.asarray(rew, dtype=np.float32), device=store)
-        self.terminated[idx] = torch.as_tensor(np.asarray(terminated, dtype=np.float32), device=store)
+        if n > self.capacity:
+            raise ValueError(f"cannot add {n} transitions to a buffer of capacity {self.capacity}")
+        columns = (
+            (self.obs, np.asarray(obs)),
+            (self.next_obs, np.asarray(next_obs)),
+            (self.act, np.asarray(act).reshape(n, *self.act.shape[1:])),
+            (self.rew, np.asarray(rew, dtype=np.float32)),
+            (self.terminated, np.asarray(terminated, dtype=np.float32)),
+        )
+        # slice copies, split in two where the ring wraps: indexing with an index tensor
+        # (index_put) costs several times more per env step
+        head = min(n, self.capacity - self.pos)
+        for store, values in columns:
+            src = torch.from_numpy(np.ascontiguousarray(values))
+            store[self.pos:self.pos + head] = src[:head]
+            if head < n:
+                store[:n - head] = src[head:]
         self.pos = (self.pos + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
 
