@@ -186,3 +186,17 @@ def test_package_and_cli_import_without_pybullet() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     assert out.stdout.strip() == "False"
+
+
+def test_collision_visual_urdf_points_at_this_installs_meshes():
+    """The cached URDF copy holds absolute mesh paths: they must exist for this pybullet_data."""
+    import re
+    from pathlib import Path
+
+    from tdrl.envs.grasp.env import _panda_urdf_with_collision_visuals
+    from tdrl.envs.grasp.objects import data_path
+
+    text = Path(_panda_urdf_with_collision_visuals(data_path())).read_text()
+    meshes = re.findall(r'filename="([^"]+)"', text)
+    assert meshes and all(Path(m).is_file() for m in meshes)
+    assert all(m.startswith(data_path()) for m in meshes)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import os
 import tempfile
 from dataclasses import dataclass
@@ -130,7 +131,11 @@ def _panda_urdf_with_collision_visuals(data: str) -> str:
     """
     src = os.path.join(data, "franka_panda", "panda.urdf")
     meshes = os.path.join(data, "franka_panda", "meshes", "collision") + os.sep
-    dst = os.path.join(tempfile.gettempdir(), f"tdrl_panda_collision_visuals_{os.getuid()}.urdf")
+    # the copy holds absolute mesh paths, so it is keyed by the pybullet_data it points into:
+    # another venv (or a deleted one) must never hand its copy to this one
+    key = hashlib.sha1(meshes.encode()).hexdigest()[:12]
+    dst = os.path.join(tempfile.gettempdir(),
+                       f"tdrl_panda_collision_visuals_{os.getuid()}_{key}.urdf")
     if not os.path.exists(dst):
         with open(src) as f:
             text = f.read()
