@@ -138,18 +138,17 @@ def test_q_learning_greedy_policy_equals_dp(grid_solution):
         assert optimal[s, learned[s]], s
 
 
-def test_q_learning_with_a_wrong_sign_would_not_converge(grid_solution):
-    """The convergence test above can fail: a sign-flipped target moves away from Q*."""
-    env, Q_star, _ = grid_solution
-    Q = np.zeros_like(Q_star)
-    rng = np.random.default_rng(0)
-    for _ in range(20_000):
-        s = int(rng.choice(np.flatnonzero(~env.model().terminal)))
-        a = int(rng.integers(4))
-        s2 = int(np.argmax(env.model().P[s, a]))
-        y = -q_learning_target(float(env.model().r[s, a]), Q[s2], env.model().terminal[s2], GAMMA)
-        Q[s, a] += 1.0 * (y - Q[s, a])
-    assert np.abs(Q - Q_star).max() > 0.1
+def test_q_learning_with_a_wrong_sign_fails_the_convergence_check(monkeypatch):
+    """The convergence test above can fail: the same training run with y's sign flipped
+    ends far from Q*."""
+    import tdrl.algos.tabular as tabular
+
+    right = tabular.q_learning_target
+    monkeypatch.setattr(tabular, "q_learning_target", lambda *args: -right(*args))
+    result = tdrl.train("q_learning", env="tdrl/GridWorld-v0", total_steps=40_000, seed=3,
+                        env_kwargs={"random_start": True}, lr=1.0, progress=False, verbose=False,
+                        eval_episodes=0)
+    assert result.summary["q_error_vs_dp"] > 0.1
 
 
 def test_q_iteration_train_writes_pictures_and_solves_grid():

@@ -31,6 +31,13 @@ def torch_dtype(dtype: np.dtype | type) -> torch.dtype:
     return _TORCH_DTYPES.get(np.dtype(dtype), torch.float32)
 
 
+def uniform_indices(size: int, batch_size: int, generator: torch.Generator) -> torch.Tensor:
+    """`batch_size` slots drawn uniformly (with replacement) from the first `size`."""
+    if size == 0:
+        raise RuntimeError("cannot sample from an empty replay buffer")
+    return torch.randint(0, size, (batch_size,), generator=generator)
+
+
 class ReplayBuffer:
     """Uniform FIFO replay buffer D of fixed capacity, stored as preallocated tensors.
 
@@ -85,9 +92,7 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
 
     def sample_indices(self, batch_size: int) -> torch.Tensor:
-        if self.size == 0:
-            raise RuntimeError("cannot sample from an empty replay buffer")
-        return torch.randint(0, self.size, (batch_size,), generator=self.generator)
+        return uniform_indices(self.size, batch_size, self.generator)
 
     def batch(self, idx: torch.Tensor) -> Batch:
         dev = self.device

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tdrl.config import add_config_arguments, field_types, flag, from_dict, to_dict
+from tdrl.config import add_config_arguments, cli_converter, field_types, to_dict
 from tdrl.errors import UserError
 from tdrl.utils import did_you_mean
 
@@ -110,15 +110,13 @@ def _fmt(summary: dict[str, Any]) -> str:
 
 def cmd_eval(argv: list[str]) -> int:
     from tdrl.api import evaluate
-    from tdrl.config import _cli_converter
-
     p = Parser(prog="tdrl eval", description="Evaluate the latest (or a given) checkpoint.")
     p.add_argument("path", type=Path, help="run dir or checkpoint file")
     p.add_argument("--episodes", type=int, help="episodes to run (default: the config's eval_episodes)")
     p.add_argument("--checkpoint", type=Path, help="a specific checkpoint file of the run")
     p.add_argument("--seed", type=int, help="seed of the evaluation episodes")
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda")
-    p.add_argument("--env-kwargs", type=_cli_converter("env_kwargs", dict), default={},
+    p.add_argument("--env-kwargs", type=cli_converter("env_kwargs", dict), default={},
                    metavar="K=V,...", help="extra gymnasium.make kwargs, e.g. split=test")
     p.add_argument("--split", help="object split for grasping envs (train | test | shapes); "
                    "the same as --env-kwargs split=...")
@@ -210,5 +208,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tdrl: error: {e}", file=sys.stderr)
         return 2
 
-
-__all__ = ["flag", "from_dict", "main"]

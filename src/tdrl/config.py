@@ -203,7 +203,7 @@ def _parse_cli_value(text: str) -> Any:
         return text
 
 
-def _cli_converter(name: str, hint: Any):
+def cli_converter(name: str, hint: Any):
     def convert(text: str) -> Any:
         origin = get_origin(hint)
         inner = [a for a in get_args(hint) if a is not type(None)]
@@ -241,7 +241,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, defaults: d
         parser.add_argument(
             f"--{flag(name)}",
             dest=name,
-            type=_cli_converter(name, hint),
+            type=cli_converter(name, hint),
             metavar=metavar,
             default=argparse.SUPPRESS,
             help=f"{docs.get(name, '')} (default: {shown})".replace("%", "%%"),

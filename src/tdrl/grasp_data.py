@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from tdrl.buffers import uniform_indices
 from tdrl.envs.grasp import geometry as geo
 from tdrl.envs.grasp.expert import DartNoise, GraspExpert
 
@@ -168,9 +169,7 @@ class GraspReplay:
         self.size = min(self.size + n, self.capacity)
 
     def sample_indices(self, batch_size: int) -> torch.Tensor:
-        if self.size == 0:
-            raise RuntimeError("cannot sample from an empty replay buffer")
-        return torch.randint(0, self.size, (batch_size,), generator=self.generator)
+        return uniform_indices(self.size, batch_size, self.generator)
 
     def batch(self, idx: torch.Tensor) -> GraspBatch:
         b = len(idx)

@@ -340,7 +340,8 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
                 metrics["train/episode_length"] = float(np.mean(lengths))
                 returns, lengths = [], []
             run.log(step, metrics)
-        if cfg.eval_every and cfg.eval_episodes and \
+        # the last step is evaluated once, after the loop
+        if cfg.eval_every and cfg.eval_episodes and step < cfg.total_steps and \
                 step // cfg.eval_every > (step - n_envs) // cfg.eval_every:
             evaluate(step)
         if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every and \
