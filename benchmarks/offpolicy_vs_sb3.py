@@ -54,7 +54,7 @@ Timing = tuple[float, float, float, Any]  # sps_upd_cpu, sps_upd, sps_total, pol
 
 
 def run_tdrl(algo: str, env: str, hp: dict[str, Any], seed: int, root: Path) -> Timing:
-    run_dir = root / f"tdrl-{algo}-{env}-{seed}"
+    run_dir = root / f"tdrl-{algo}-{env}-{seed}-{hp.get('precision', 'auto')}"
     t0 = time.perf_counter()
     tdrl.train(algo, env, run_dir=run_dir, seed=seed, progress=False, verbose=False,
                use_preset=False, eval_episodes=0, log_every=100, checkpoint_every=0, **hp)
@@ -148,6 +148,10 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256],
                         help="hidden widths of every actor and critic")
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"],
+                        choices=["fp32", "bf16"],
+                        help="tdrl's --precision for its updates' matrix products; each is run "
+                             "against the same SB3 run (SB3 always runs as it ships: fp32)")
     parser.add_argument("--csv", type=Path, default=None, help="append one row per run here")
     parser.add_argument("--profile", action="store_true",
                         help="only profile tdrl's update (torch.profiler) for each env and algo")
@@ -160,38 +164,42 @@ def main() -> None:
         return
     root = Path(tempfile.mkdtemp(prefix="tdrl-bench-"))
     rows = []
-    header = ("env", "algo", "hidden", "seed", "tdrl_sps_upd_cpu", "sb3_sps_upd_cpu",
-              "ratio_upd_cpu", "tdrl_sps_upd", "sb3_sps_upd", "ratio_upd", "tdrl_sps_total",
-              "sb3_sps_total", "ratio_total", "tdrl_eval", "sb3_eval")
+    header = ("env", "algo", "hidden", "seed", "precision", "tdrl_sps_upd_cpu",
+              "sb3_sps_upd_cpu", "ratio_upd_cpu", "tdrl_sps_upd", "sb3_sps_upd", "ratio_upd",
+              "tdrl_sps_total", "sb3_sps_total", "ratio_total", "tdrl_eval", "sb3_eval")
     print(" | ".join(header))
     try:
         for env in args.envs:
             for algo in args.algos:
                 for seed in args.seeds:
                     hp = matched(algo, args.steps, args.learning_starts, tuple(args.hidden))
-                    # alternate who goes first, so a load change on the machine hits both
-                    if seed % 2 == 0:
-                        ours_c, ours_upd, ours, ours_pi = run_tdrl(algo, env, hp, seed, root)
-                        theirs_c, theirs_upd, theirs, theirs_pi = run_sb3(algo, env, hp, seed)
-                    else:
-                        theirs_c, theirs_upd, theirs, theirs_pi = run_sb3(algo, env, hp, seed)
-                        ours_c, ours_upd, ours, ours_pi = run_tdrl(algo, env, hp, seed, root)
-                    ev = [evaluate_policy(gym.make(env), pi, args.eval_episodes, seed=seed)
-                          ["return_mean"] for pi in (ours_pi, theirs_pi)]
-                    row = (env, algo, "x".join(map(str, args.hidden)), seed, f"{ours_c:.0f}",
-                           f"{theirs_c:.0f}", f"{ours_c / theirs_c:.2f}", f"{ours_upd:.0f}",
-                           f"{theirs_upd:.0f}", f"{ours_upd / theirs_upd:.2f}", f"{ours:.0f}",
-                           f"{theirs:.0f}", f"{ours / theirs:.2f}",
-                           f"{ev[0]:.0f}", f"{ev[1]:.0f}")
-                    rows.append(row)
-                    print(" | ".join(map(str, row)), flush=True)
-                    if args.csv is not None:
-                        new = not args.csv.exists()
-                        with args.csv.open("a", newline="") as f:
-                            w = csv.writer(f)
-                            if new:
-                                w.writerow(header)
-                            w.writerow(row)
+                    # SB3 between tdrl's runs, so a load change on the machine hits both
+                    ours: dict[str, Timing] = {}
+                    first, *rest = args.precisions
+                    ours[first] = run_tdrl(algo, env, hp | {"precision": first}, seed, root)
+                    theirs = run_sb3(algo, env, hp, seed)
+                    for precision in rest:
+                        ours[precision] = run_tdrl(algo, env, hp | {"precision": precision},
+                                                   seed, root)
+                    theirs_eval = evaluate_policy(gym.make(env), theirs[3], args.eval_episodes,
+                                                  seed=seed)["return_mean"]
+                    for precision, mine in ours.items():
+                        mine_eval = evaluate_policy(gym.make(env), mine[3], args.eval_episodes,
+                                                    seed=seed)["return_mean"]
+                        cells = [env, algo, "x".join(map(str, args.hidden)), seed, precision]
+                        for k in range(3):  # (tdrl, SB3, ratio) for upd_cpu, upd, total
+                            cells += [f"{mine[k]:.0f}", f"{theirs[k]:.0f}",
+                                      f"{mine[k] / theirs[k]:.2f}"]
+                        cells += [f"{mine_eval:.0f}", f"{theirs_eval:.0f}"]
+                        rows.append(tuple(cells))
+                        print(" | ".join(map(str, cells)), flush=True)
+                        if args.csv is not None:
+                            new = not args.csv.exists()
+                            with args.csv.open("a", newline="") as f:
+                                w = csv.writer(f)
+                                if new:
+                                    w.writerow(header)
+                                w.writerow(cells)
     finally:
         shutil.rmtree(root, ignore_errors=True)
 

@@ -40,7 +40,16 @@ from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
 from tdrl.nets import mlp
 from tdrl.run import Run
-from tdrl.utils import resolve_device, rng_state, seed_everything, set_rng_state
+from tdrl.utils import (
+    PRECISIONS,
+    flush_denormals,
+    matmul_precision,
+    resolve_device,
+    resolve_precision,
+    rng_state,
+    seed_everything,
+    set_rng_state,
+)
 
 
 class OffPolicySettings(RunSettings, Protocol):
@@ -59,6 +68,7 @@ class OffPolicySettings(RunSettings, Protocol):
     critic_hidden: tuple[int, ...]
     eval_every: int
     compile: bool
+    precision: str
 
 
 def check_offpolicy_settings(cfg: OffPolicySettings) -> None:
@@ -90,6 +100,9 @@ def check_offpolicy_settings(cfg: OffPolicySettings) -> None:
                               f"pass --{name.replace('_', '-')} 256,256")
     if cfg.eval_every < 0:
         raise ConfigError(f"eval_every must be >= 0 (0: only at the end), got {cfg.eval_every}")
+    if cfg.precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got "
+                          f"'{cfg.precision}'; pass --precision auto")
 
 
 # ---- spaces and action rescaling --------------------------------------------------------
@@ -249,7 +262,13 @@ AgentFactory = Callable[[Spaces, torch.device], Agent]
 
 def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) -> dict[str, Any]:
     """Algorithm 1's outer loop for any `Agent`: collect, store, update on schedule, log."""
+    with flush_denormals():
+        return _train_offpolicy(cfg, run, make_agent)
+
+
+def _train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) -> dict[str, Any]:
     device = resolve_device(cfg.device)
+    precision = resolve_precision(cfg.precision, device)  # of the updates' matrix products
     rng = seed_everything(cfg.seed)
     envs = make_vec_env(cfg.env, cfg.num_envs, cfg.env_kwargs)
     spaces = check_spaces(envs.single_observation_space, envs.single_action_space, run.algo,
@@ -321,11 +340,12 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
         if step >= cfg.learning_starts and since_update >= cfg.update_every:
             since_update = 0
             due = int(cfg.utd_ratio * (step - cfg.learning_starts)) - n_updates
-            for _ in range(max(due, 0)):
-                # line 11 + 12–15; keeps the latest value of every metric (TD3's loss/pi
-                # appears only on its delayed steps)
-                info.update(agent.update(buffer.sample(cfg.batch_size)))
-                n_updates += 1
+            with matmul_precision(precision):
+                for _ in range(max(due, 0)):
+                    # line 11 + 12–15; keeps the latest value of every metric (TD3's loss/pi
+                    # appears only on its delayed steps)
+                    info.update(agent.update(buffer.sample(cfg.batch_size)))
+                    n_updates += 1
 
         if step // cfg.log_every > (step - n_envs) // cfg.log_every:
             now = time.perf_counter()
@@ -352,7 +372,8 @@ def train_offpolicy(cfg: OffPolicySettings, run: Run, make_agent: AgentFactory) 
     progress.close()
     envs.close()
     run.save_checkpoint(step, checkpoint_state())
-    summary: dict[str, Any] = {"steps": step, "episodes": episode, "updates": n_updates}
+    summary: dict[str, Any] = {"steps": step, "episodes": episode, "updates": n_updates,
+                               "precision": precision}
     if cfg.eval_episodes:
         summary["eval_return_mean"] = evaluate(step)["eval/return_mean"]
     return summary

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import os
 import random
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 import torch
@@ -39,6 +40,61 @@ def set_threads(threads: int) -> None:
     if threads > 0:
         torch.set_num_threads(threads)
     os.environ.setdefault("OMP_NUM_THREADS", str(max(threads, 1)))
+
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def cpu_has_fast_bf16() -> bool:
+    """True on CPUs whose matrix units multiply bfloat16 natively (Intel AMX: Sapphire Rapids
+    and later), where oneDNN runs a float32 product with bfloat16 inputs ~3-4x faster."""
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return bool(probe()) and hasattr(torch.backends.mkldnn, "matmul") if probe else False
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """`auto` → `bf16` on a CPU with AMX, else `fp32`; refuse `bf16` where it cannot apply."""
+    if precision == "auto":
+        return "bf16" if device.type == "cpu" and cpu_has_fast_bf16() else "fp32"
+    if precision == "bf16" and (device.type != "cpu" or not hasattr(torch.backends.mkldnn, "matmul")):
+        raise UserError(f"--precision bf16 runs on the CPU with a torch whose oneDNN has a "
+                        f"bf16 matmul mode (torch.backends.mkldnn.matmul), not on {device} with "
+                        f"torch {torch.__version__}; use --precision fp32")
+    return precision
+
+
+@contextlib.contextmanager
+def matmul_precision(precision: str) -> Iterator[None]:
+    """Within the block, `bf16` lets oneDNN round the *inputs* of every float32 matrix product
+    (nn.Linear, bmm, their backward passes) to bfloat16 and accumulate in float32; tensors,
+    gradients and optimiser states stay float32. `fp32` changes nothing. The previous setting
+    is restored on exit, so code outside the block (evaluation, other libraries) is unaffected.
+    """
+    if precision != "bf16":
+        yield
+        return
+    settings = torch.backends.mkldnn.matmul
+    previous = settings.fp32_precision
+    settings.fp32_precision = "bf16"
+    try:
+        yield
+    finally:
+        settings.fp32_precision = previous
+
+
+@contextlib.contextmanager
+def flush_denormals() -> Iterator[None]:
+    """Within the block, CPU float arithmetic flushes denormal numbers (< 1.2e-38) to zero.
+
+    Adam's second moments of rarely-active units decay into denormals, and CPU arithmetic on
+    them is ~30x slower (measured: a fused Adam step 3.6 ms instead of 0.13 ms); such values are
+    far below Adam's ε, so flushing them changes nothing else.
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def did_you_mean(word: str, choices: Iterable[str]) -> str:

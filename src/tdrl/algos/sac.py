@@ -150,6 +150,9 @@ class Config:
     """Update-to-data ratio: gradient steps per env step."""
     compile: bool = False
     """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
+    precision: str = "auto"
+    """Matrix products of the updates: fp32, bf16 (oneDNN rounds their inputs to bfloat16,
+    float32 everywhere else; ~1.5x faster updates with AMX) or auto (bf16 on a CPU with AMX)."""
     device: str = "cpu"
     """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
     num_envs: int = 1
