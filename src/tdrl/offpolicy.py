@@ -212,11 +212,6 @@ def frozen_copy(module: nn.Module) -> nn.Module:
     return copy.deepcopy(module).requires_grad_(False)
 
 
-def adam(params: Any, lr: float) -> torch.optim.Adam:
-    """Adam with the fused kernel: one call updates every tensor (no per-parameter Python)."""
-    return torch.optim.Adam(params, lr=lr, fused=True)
-
-
 def maybe_compile(fn: Callable, enabled: bool) -> Callable:
     """`torch.compile(fn)` when the config asks for it (first calls pay the compile time)."""
     return torch.compile(fn, dynamic=False) if enabled else fn

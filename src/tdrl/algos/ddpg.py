@@ -25,7 +25,6 @@ from tdrl.nets import polyak_update
 from tdrl.offpolicy import (
     QEnsemble,
     Spaces,
-    adam,
     check_offpolicy_settings,
     deterministic_actor,
     frozen_copy,
@@ -33,6 +32,7 @@ from tdrl.offpolicy import (
     tensor_policy,
     train_offpolicy,
 )
+from tdrl.optim import adam, descend
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -157,9 +157,7 @@ class DDPG:
     def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
         """Lines 12–13: target y and one descent step on the MSBE (touches only φ)."""
         loss_q, q = self._q_loss(b)
-        self.critic_opt.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.critic_opt.step()
+        descend(self.critic_opt, loss_q)
         return {"loss/q": loss_q.detach(), "debug/q_mean": q.mean()}
 
     def pi_step(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -167,9 +165,7 @@ class DDPG:
         # freeze Q_φ so the policy step computes (and changes) no critic gradient
         self.critic.requires_grad_(False)
         loss_pi = self._pi_loss(obs)
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        self.actor_opt.step()
+        descend(self.actor_opt, loss_pi)
         self.critic.requires_grad_(True)
         return {"loss/pi": loss_pi.detach()}
 

@@ -32,7 +32,6 @@ from tdrl.nets import mlp, polyak_update
 from tdrl.offpolicy import (
     QEnsemble,
     Spaces,
-    adam,
     check_offpolicy_settings,
     frozen_copy,
     maybe_compile,
@@ -40,6 +39,7 @@ from tdrl.offpolicy import (
     tensor_policy,
     train_offpolicy,
 )
+from tdrl.optim import adam, descend
 from tdrl.run import Run
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # keeps σ_θ in [2e-9, 7.4]: no zero or exploding std
@@ -227,9 +227,7 @@ class SAC:
     def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
         """Lines 12–13: soft clipped double-Q target, one descent step for both critics."""
         loss_q, q = self._q_loss(b, self.alpha)
-        self.critic_opt.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.critic_opt.step()
+        descend(self.critic_opt, loss_q)
         return {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean()}
 
     def pi_step(self, obs: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -238,9 +236,7 @@ class SAC:
         # freeze Q_φ so the policy step computes (and changes) no critic gradient
         self.critic.requires_grad_(False)
         loss_pi, logp = self._pi_loss(obs, self.alpha)
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        self.actor_opt.step()
+        descend(self.actor_opt, loss_pi)
         self.critic.requires_grad_(True)
         logp = logp.detach()
         return {"loss/pi": loss_pi.detach(), "train/entropy": -logp.mean()}, logp
@@ -249,9 +245,7 @@ class SAC:
         """One descent step on J(α) toward the target entropy H̄ (touches only log α)."""
         assert self.alpha_opt is not None
         loss_alpha = alpha_loss(self.log_alpha, logp, self.target_entropy)
-        self.alpha_opt.zero_grad(set_to_none=True)
-        loss_alpha.backward()
-        self.alpha_opt.step()
+        descend(self.alpha_opt, loss_alpha)
         return {"loss/alpha": loss_alpha.detach()}
 
     def update(self, b: Batch) -> dict[str, torch.Tensor]:

@@ -26,7 +26,6 @@ from tdrl.nets import polyak_update
 from tdrl.offpolicy import (
     QEnsemble,
     Spaces,
-    adam,
     check_offpolicy_settings,
     deterministic_actor,
     frozen_copy,
@@ -34,6 +33,7 @@ from tdrl.offpolicy import (
     tensor_policy,
     train_offpolicy,
 )
+from tdrl.optim import adam, descend
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -179,9 +179,7 @@ class TD3:
     def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
         """Line 13: both critics toward the clipped double-Q target, one optimiser step."""
         loss_q, q = self._q_loss(b)
-        self.critic_opt.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.critic_opt.step()
+        descend(self.critic_opt, loss_q)
         self.n_critic_steps += 1
         return {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean(),
                 "debug/q2_mean": q[1].mean()}
@@ -191,9 +189,7 @@ class TD3:
         # freeze the critics so the policy step leaves them (and their grads) alone
         self.critic.requires_grad_(False)
         loss_pi = self._pi_loss(obs)
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        self.actor_opt.step()
+        descend(self.actor_opt, loss_pi)
         self.critic.requires_grad_(True)
         return {"loss/pi": loss_pi.detach()}
 

@@ -1,0 +1,56 @@
+"""Gradient steps with less per-call bookkeeping than `loss.backward(); optimizer.step()`.
+
+On a CPU, one update of a 256×256 MLP takes a few milliseconds, and `Optimizer.step()`'s
+Python (hooks, profiler range, per-parameter state lookups, `zero_grad`) costs about as much
+as the fused Adam kernel itself. `descend` computes the gradients with `torch.autograd.grad`
+(nothing is written to `.grad`, so there is nothing to zero) and, once the optimiser's state
+exists, calls torch's functional fused Adam on that very state: the same arithmetic as
+`step()`, and `optimizer.state_dict()` (checkpoints) stays what it would have been.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.optim.adam import adam as functional_adam
+
+
+def adam(params: object, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel: one call updates every tensor (no per-parameter Python)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)  # type: ignore[arg-type]
+
+
+def _lean(optimizer: torch.optim.Optimizer) -> bool:
+    """Whether `optimizer` is a plain fused Adam that `functional_adam` reproduces exactly."""
+    if not isinstance(optimizer, torch.optim.Adam) or len(optimizer.param_groups) != 1:
+        return False
+    group = optimizer.param_groups[0]
+    return bool(group["fused"]) and not group["amsgrad"] and \
+        not group.get("decoupled_weight_decay", False) and not group["differentiable"]
+
+
+def apply_gradients(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor]) -> None:
+    """`optimizer.step()` with `grads` as the gradients of its (single group of) parameters."""
+    group = optimizer.param_groups[0]
+    params: list[torch.Tensor] = group["params"]
+    state = optimizer.state
+    if _lean(optimizer) and all(p in state for p in params):
+        moments = [state[p] for p in params]
+        functional_adam(params, grads, [m["exp_avg"] for m in moments],
+                        [m["exp_avg_sq"] for m in moments], [], [m["step"] for m in moments],
+                        fused=True, amsgrad=False, beta1=group["betas"][0],
+                        beta2=group["betas"][1], lr=group["lr"],
+                        weight_decay=group["weight_decay"], eps=group["eps"],
+                        maximize=group["maximize"])
+        return
+    # first step (creates the state) or an optimiser the lean path does not cover
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g
+    optimizer.step()
+    for p in params:
+        p.grad = None
+
+
+def descend(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One gradient step on `loss` for the optimiser's parameters, and only for them."""
+    params = optimizer.param_groups[0]["params"]
+    apply_gradients(optimizer, list(torch.autograd.grad(loss, params)))
