@@ -1,0 +1,42 @@
+"""tdrl.optim.descend is `zero_grad(); backward(); step()` to the bit, checkpoints included."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from tdrl.optim import adam, descend
+
+
+def _net() -> nn.Module:
+    torch.manual_seed(0)
+    return nn.Sequential(nn.Linear(5, 16), nn.ReLU(), nn.Linear(16, 1))
+
+
+def test_descend_equals_backward_and_step_for_many_steps() -> None:
+    lean, plain = _net(), _net()
+    opt_lean, opt_plain = adam(lean.parameters(), 1e-2), adam(plain.parameters(), 1e-2)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(25):
+        x = torch.randn(32, 5, generator=g)
+        descend(opt_lean, lean(x).square().mean())
+        opt_plain.zero_grad(set_to_none=True)
+        plain(x).square().mean().backward()
+        opt_plain.step()
+    for p, q in zip(lean.parameters(), plain.parameters(), strict=True):
+        assert torch.equal(p, q)
+        assert p.grad is None  # nothing left behind to zero
+    s_lean, s_plain = opt_lean.state_dict(), opt_plain.state_dict()
+    for k in s_plain["state"]:
+        for field in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(s_lean["state"][k][field], s_plain["state"][k][field])
+
+
+def test_descend_touches_only_its_optimisers_parameters() -> None:
+    first, second = nn.Linear(3, 3), nn.Linear(3, 1)
+    before = [p.clone() for p in second.parameters()]
+    opt = adam(first.parameters(), 1e-2)
+    for _ in range(3):
+        descend(opt, second(first(torch.randn(8, 3))).sum())
+    assert all(torch.equal(a, b) for a, b in zip(before, second.parameters(), strict=True))
+    assert all(p.grad is None for p in second.parameters())
