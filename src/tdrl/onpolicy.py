@@ -35,6 +35,34 @@ Pair = tuple[torch.Tensor, torch.Tensor]
 # ---- policies ----------------------------------------------------------------------------
 
 
+def inference_forward(net: nn.Module) -> Callable[[Tensor], Tensor]:
+    """The function `net` computes, as plain addmm / activation calls on its live parameters.
+
+    For the per-env-step forward under no_grad: at batch 1 the nn.Module call machinery (six
+    `_call_impl`s for a 2-hidden-layer MLP) costs more than the matrix products. Anything but
+    an `mlp()`-style stack of Linear and ReLU/Tanh layers falls back to `net` itself.
+    """
+    activations: dict[type[nn.Module], Callable[[Tensor], Tensor]] = {
+        nn.ReLU: torch.relu_, nn.Tanh: torch.tanh_}
+    layers: list[list[Any]] = []  # [Wᵀ (view, tracks optimiser steps), b, activation | None]
+    for m in net if isinstance(net, nn.Sequential) else [net]:
+        if isinstance(m, nn.Linear) and m.bias is not None:
+            layers.append([m.weight.t(), m.bias, None])
+        elif type(m) in activations and layers and layers[-1][2] is None:
+            layers[-1][2] = activations[type(m)]
+        else:
+            return net
+
+    def forward(x: Tensor) -> Tensor:
+        for w_t, b, act in layers:
+            x = torch.addmm(b, x, w_t)
+            if act is not None:
+                x = act(x)
+        return x
+
+    return forward
+
+
 def diag_gaussian_log_prob(act: Tensor, mu: Tensor, log_std: Tensor) -> Tensor:
     """log π(a|s) = −½ (Σ_i ((a_i − μ_i)² / σ_i² + 2 log σ_i) + k log 2π) (lecture); (B,)."""
     k = act.shape[-1]
@@ -52,6 +80,11 @@ class StochasticPolicy(Protocol):
 
     def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         """(log π(a|s), H[π(·|s)]), both (B,)."""
+        ...
+
+    def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
+        """a ~ π(·|s) only, for one collection pass (the collector gets log π for the whole
+        rollout at once afterwards); draws the same random numbers as `sample`."""
         ...
 
     def mode(self, obs: torch.Tensor) -> torch.Tensor:
@@ -78,6 +111,16 @@ class CategoricalPolicy(nn.Module):
         cdf = logp_all.exp().cumsum(-1)  # (B, A)
         act = (cdf < u).sum(-1, keepdim=True).clamp_(max=logp_all.shape[-1] - 1)  # (B, 1)
         return act.squeeze(-1), logp_all.gather(-1, act).squeeze(-1)
+
+    def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
+        logits_fn = inference_forward(self.logits_net)
+
+        def draw(obs: Tensor, generator: torch.Generator) -> Tensor:
+            u = torch.rand((obs.shape[0], 1), generator=generator)  # as in `sample`
+            cdf = torch.softmax(logits_fn(obs), -1).cumsum_(-1)  # (B, A)
+            return (cdf < u).sum(-1).clamp_(max=cdf.shape[-1] - 1)  # (B,)
+
+        return draw
 
     def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         logp_all = self(obs)
@@ -106,6 +149,16 @@ class GaussianPolicy(nn.Module):
         eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
         act = mu + self.log_std.exp() * eps  # unclipped: the env sees a clipped copy
         return act, diag_gaussian_log_prob(act, mu, self.log_std)
+
+    def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
+        mu_fn, log_std = inference_forward(self.mu_net), self.log_std
+
+        def draw(obs: Tensor, generator: torch.Generator) -> Tensor:
+            mu = mu_fn(obs)
+            eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)  # as in `sample`
+            return eps.mul_(log_std.exp()).add_(mu)  # μ + σ ε
+
+        return draw
 
     def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         mu = self.mu_net(obs)
@@ -346,35 +399,42 @@ class Collector:
     @torch.no_grad()
     def collect(self, policy: Any, value: nn.Module | None, steps: int, generator: torch.Generator,
                 complete_episodes: bool, max_factor: int = 4) -> Rollout:
-        """`steps` per sub-env (fixed) or ≥ `steps` until each sub-env's episode ends (complete)."""
+        """`steps` per sub-env (fixed) or ≥ `steps` until each sub-env's episode ends (complete).
+
+        Only the action needs the networks inside the env loop; log π_θold(a|s), V(s_t), V(s_T)
+        and V(true final obs) use the same parameters (nothing is updated during collection),
+        so they are computed afterwards in one batched forward each: the same numbers at a
+        fraction of the per-call overhead of T·N single-observation forwards.
+        """
         assert self.raw_obs is not None, "call reset() first"
         n = self.num_envs
+        draw = policy.sampler()
         active = np.ones(n, dtype=bool)
-        tensors: dict[str, list[torch.Tensor]] = {"obs": [], "act": [], "logp": [], "values": []}
+        obs_seq: list[Tensor] = []
+        act_seq: list[Tensor] = []
         arrays: dict[str, list[np.ndarray]] = {"rew": [], "terminated": [], "truncated": [],
-                                               "final_values": [], "mask": []}
-        no_value = torch.zeros(n)
+                                               "mask": []}
+        final_obs: list[tuple[int, np.ndarray, np.ndarray]] = []  # (t, sub-envs, normalised obs)
         obs = self.observe(self.raw_obs, update=True)
         t = 0
         while True:
-            act, logp = policy.sample(obs, generator)
-            v = value(obs).squeeze(-1) if value is not None else no_value
+            act = draw(obs, generator)
             raw_next, rew, term, trunc, infos = self.envs.step(self.env_action(act))
             trunc = trunc & ~term
             ended = term | trunc
-            final_v = np.zeros(n, np.float32)
             if value is not None and trunc.any():
                 idx = np.flatnonzero(trunc)
-                real = normalize_obs(real_next_obs(raw_next, infos)[idx], self.obs_rms)
-                final_v[idx] = value(torch.from_numpy(real)).squeeze(-1).numpy()
+                # normalised now: the statistics must be those the step's own obs saw
+                final_obs.append((t, idx, normalize_obs(real_next_obs(raw_next, infos)[idx],
+                                                        self.obs_rms)))
             if "_episode" in infos:  # only episodes that belong to the batch are reported
                 self.episodes += [ep for ep, i in zip(finished_episodes(infos), np.flatnonzero(
                     infos["_episode"]), strict=True) if active[i]]
-            for key, tensor in (("obs", obs), ("act", act), ("logp", logp), ("values", v)):
-                tensors[key].append(tensor)
+            obs_seq.append(obs)
+            act_seq.append(act)
             for key, array in (("rew", self.scale_rewards(np.asarray(rew, np.float64), ended)),
                                ("terminated", term), ("truncated", trunc),
-                               ("final_values", final_v), ("mask", active.copy())):
+                               ("mask", active.copy())):
                 arrays[key].append(array)
             t += 1
             self.raw_obs = raw_next
@@ -388,12 +448,29 @@ class Collector:
                 break
             if t >= max_factor * steps:  # an episode that never ends cannot be used whole
                 break
-        last_v = value(obs).squeeze(-1) if value is not None else no_value
-        stacked = {k: torch.stack(v) for k, v in tensors.items()}
-        stacked |= {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in arrays.items()}
+        stacked = {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in arrays.items()}
+        stacked["obs"], stacked["act"] = torch.stack(obs_seq), torch.stack(act_seq)
+        flat_obs, flat_act = stacked["obs"].flatten(0, 1), stacked["act"].flatten(0, 1)
+        stacked["logp"] = policy.log_prob_entropy(flat_obs, flat_act)[0].view(t, n)
+        stacked["values"], last_v, stacked["final_values"] = self._values(
+            value, flat_obs, obs, final_obs, t)
         if complete_episodes:
             stacked["mask"] = stacked["mask"] * _complete_mask(stacked)
         return Rollout(last_values=last_v, **stacked)
+
+    def _values(self, value: nn.Module | None, flat_obs: Tensor, last_obs: Tensor,
+                final_obs: list[tuple[int, np.ndarray, np.ndarray]], t: int) -> tuple[Tensor, ...]:
+        """V(s_t) (T, N), V(s_T) (N,) and V(true final obs) where truncated (T, N), in one forward."""
+        n = self.num_envs
+        final_v = torch.zeros(t, n)
+        if value is None:
+            return torch.zeros(t, n), torch.zeros(n), final_v
+        parts = [flat_obs, last_obs] + [torch.from_numpy(o) for _, _, o in final_obs]
+        v = value(torch.cat(parts)).squeeze(-1)
+        for (step, idx, _), v_final in zip(final_obs, v[(t + 1) * n:].split(
+                [len(idx) for _, idx, _ in final_obs]), strict=True):
+            final_v[step, torch.from_numpy(idx)] = v_final
+        return v[:t * n].view(t, n), v[t * n:(t + 1) * n], final_v
 
     def pop_episodes(self) -> list[tuple[float, int]]:
         out, self.episodes = self.episodes, []
