@@ -9,7 +9,10 @@ on a shared CPU hits both alike), each with one torch thread, from the rl-baseli
 second of `train` / `learn` (evaluation excluded) and the deterministic-policy return over the
 same 10 evaluation episodes (same reset seeds) after the same number of steps. Both timers
 include building the envs and networks; tdrl's also includes its CSV/TensorBoard logging and
-the final checkpoint, SB3 runs with verbose=0 and no logger output.
+the final checkpoint, SB3 runs with verbose=0 and no logger output. Steps/s counts the steps
+each library actually ran (both round up to whole rollouts). Beside wall-clock steps/s each row
+has `cpu_sps`, steps per CPU-second of the process (`time.process_time`): on a shared machine it
+moves less with the neighbours' load than wall time does.
 """
 
 from __future__ import annotations
@@ -32,13 +35,15 @@ from tdrl.evaluation import evaluate_policy
 
 def tdrl_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = tdrl.train("ppo", env_id, run_dir=Path(tmp) / "run", progress=False,
                             verbose=False, total_steps=steps, seed=seed, eval_episodes=0,
                             eval_every=0, checkpoint_every=0)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         ev = tdrl.evaluate(result.run_dir, episodes=episodes, seed=1000 + seed)
-    return {"sps": steps / seconds, "seconds": seconds, "eval_return": ev["return_mean"],
+    done = result.summary["updates"] * result.config.n_steps * result.config.num_envs
+    return {"sps": done / seconds, "seconds": seconds, "cpu_sps": done / cpu, "cpu_seconds": cpu,
+            "steps_done": done, "eval_return": ev["return_mean"],
             "eval_std": ev["return_std"]}
 
 
@@ -48,7 +53,8 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
     from stable_baselines3.common.vec_env import VecNormalize
 
     cfg = tdrl.api.resolve_config("ppo", env_id)
-    t0 = time.perf_counter()  # like tdrl.train: envs and networks are built inside the timer
+    # like tdrl.train: envs and networks are built inside the timer
+    t0, c0 = time.perf_counter(), time.process_time()
     envs = make_vec_env(env_id, n_envs=cfg.num_envs, seed=seed)
     if cfg.normalize_obs or cfg.normalize_reward:
         envs = VecNormalize(envs, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward,
@@ -70,7 +76,7 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
                     "activation_fn": activation, "ortho_init": cfg.ortho_init,
                     "log_std_init": cfg.log_std_init})
     model.learn(total_timesteps=steps)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     norm = envs if isinstance(envs, VecNormalize) else None
 
     def policy(obs: Any) -> Any:
@@ -80,8 +86,8 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
     ev = evaluate_policy(make_env(env_id), policy, episodes, seed=1000 + seed)
     # SB3 rounds the step count up to whole rollouts, as tdrl does
     done = int(model.num_timesteps)
-    return {"sps": done / seconds, "seconds": seconds, "eval_return": ev["return_mean"],
-            "eval_std": ev["return_std"], "steps_done": done}
+    return {"sps": done / seconds, "seconds": seconds, "cpu_sps": done / cpu, "cpu_seconds": cpu,
+            "steps_done": done, "eval_return": ev["return_mean"], "eval_std": ev["return_std"]}
 
 
 def main() -> None:
@@ -108,13 +114,15 @@ def main() -> None:
                 print(json.dumps(r), flush=True)
     ns.out.parent.mkdir(parents=True, exist_ok=True)
     ns.out.write_text(json.dumps(rows, indent=1))
-    print("\n| env | steps | tdrl steps/s | SB3 steps/s | ratio | tdrl return | SB3 return |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| env | steps | tdrl steps/s | SB3 steps/s | ratio | CPU-time ratio | tdrl return "
+          "| SB3 return |")
+    print("|---|---|---|---|---|---|---|---|")
     for env_id, steps in zip(ns.envs, ns.steps, strict=True):
         t = [r for r in rows if r["env"] == env_id and r["lib"] == "tdrl"]
         s = [r for r in rows if r["env"] == env_id and r["lib"] == "sb3"]
         ts, ss = np.mean([r["sps"] for r in t]), np.mean([r["sps"] for r in s])
-        print(f"| {env_id} | {steps} | {ts:.0f} | {ss:.0f} | {ts / ss:.2f}× | "
+        cpu_ratio = np.mean([r["cpu_sps"] for r in t]) / np.mean([r["cpu_sps"] for r in s])
+        print(f"| {env_id} | {steps} | {ts:.0f} | {ss:.0f} | {ts / ss:.2f}× | {cpu_ratio:.2f}× | "
               f"{np.mean([r['eval_return'] for r in t]):.1f} | "
               f"{np.mean([r['eval_return'] for r in s]):.1f} |")
 

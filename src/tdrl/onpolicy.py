@@ -178,6 +178,44 @@ def clip_grad_norm(params: list[nn.Parameter], max_norm: float) -> Tensor:
     return norm
 
 
+class FlatParameters:
+    """The parameters of some modules as views into one buffer, their gradients into another.
+
+    Same parameters, same optimiser maths, fewer kernels: with ~14 small tensors per update the
+    per-tensor loops of Adam, gradient clipping and zero_grad cost more than the arithmetic, so
+    the optimiser is given the one flat tensor `param` instead. The modules keep their own
+    nn.Parameters (state dicts unchanged); their `.data` and `.grad` are views into the buffers
+    (backward accumulates into an existing .grad in place), so `zero_grad` here must be used,
+    never one that sets the module gradients to None.
+    """
+
+    def __init__(self, modules: list[nn.Module]):
+        params = [p for m in modules for p in m.parameters()]
+        n = sum(p.numel() for p in params)
+        self.param = nn.Parameter(torch.empty(n))  # the optimiser's view of all of them
+        self.param.grad = torch.zeros(n)
+        offset = 0
+        with torch.no_grad():
+            for p in params:
+                k = p.numel()
+                self.param[offset:offset + k].copy_(p.flatten())
+                p.data = self.param.data[offset:offset + k].view_as(p)
+                p.grad = self.param.grad[offset:offset + k].view_as(p)
+                offset += k
+
+    def zero_grad(self) -> None:
+        assert self.param.grad is not None
+        self.param.grad.zero_()
+
+    def clip_grad_norm(self, max_norm: float) -> Tensor:
+        """g ← g · min(1, max_norm / ‖g‖) over all parameters at once; returns ‖g‖ (no sync)."""
+        grad = self.param.grad
+        assert grad is not None
+        norm = torch.linalg.vector_norm(grad)
+        grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
+        return norm
+
+
 def orthogonal_init(module: nn.Module, head_gain: float) -> None:
     """Orthogonal weights (gain √2, last layer `head_gain`), zero biases (Engstrom et al. 2020)."""
     linears = [m for m in module.modules() if isinstance(m, nn.Linear)]

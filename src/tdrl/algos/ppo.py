@@ -24,9 +24,9 @@ from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.onpolicy import (
     Collector,
+    FlatParameters,
     Rollout,
     SpaceInfo,
-    clip_grad_norm,
     deterministic_policy,
     evaluate_and_log,
     gae,
@@ -171,7 +171,7 @@ class Config:
 
 
 def update(cfg: Config, ro: Rollout, policy: Any, value: torch.nn.Module,
-           opt: torch.optim.Optimizer, params: list[torch.nn.Parameter], clip: float,
+           opt: torch.optim.Optimizer, params: FlatParameters, clip: float,
            gen: torch.Generator) -> dict[str, torch.Tensor]:
     """GAE on the rollout, then n_epochs of shuffled minibatch steps on the PPO loss."""
     next_v = next_state_values(ro.values, ro.last_values, ro.terminated, ro.truncated,
@@ -190,10 +190,10 @@ def update(cfg: Config, ro: Rollout, policy: Any, value: torch.nn.Module,
         for start in range(0, n, cfg.batch_size):
             mb = [x[start:start + cfg.batch_size] for x in data]
             loss, info = ppo_loss(cfg, policy, value, *mb, clip)
-            opt.zero_grad(set_to_none=True)
+            params.zero_grad()
             loss.backward()
             if cfg.max_grad_norm is not None:
-                info["debug/grad_norm"] = clip_grad_norm(params, cfg.max_grad_norm)
+                info["debug/grad_norm"] = params.clip_grad_norm(cfg.max_grad_norm)
             opt.step()
             infos.append(info)
     metrics = {k: torch.stack([i[k] for i in infos]).mean() for k in infos[0]}
@@ -213,9 +213,9 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     info = space_info(envs.single_observation_space, envs.single_action_space, cfg.env)
     policy = make_policy(info, cfg.hidden, cfg.activation, cfg.log_std_init, cfg.ortho_init)
     value = make_value(info.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init)
-    params = [*policy.parameters(), *value.parameters()]
-    # fused: one kernel for all parameters instead of a dozen small ops per tensor
-    opt = torch.optim.Adam(params, lr=cfg.lr, eps=1e-5, fused=True)
+    # one flat tensor and a fused step: a few kernels per update instead of a few per tensor
+    params = FlatParameters([policy, value])
+    opt = torch.optim.Adam([params.param], lr=cfg.lr, eps=1e-5, fused=True)
     gen = torch.Generator().manual_seed(cfg.seed)
     collector = Collector(envs, info, cfg.seed, cfg.normalize_obs, cfg.normalize_reward, cfg.gamma)
 
