@@ -216,6 +216,32 @@ class FlatParameters:
         return norm
 
 
+def adam_step(opt: torch.optim.Optimizer) -> None:
+    """`opt.step()` for a fused single-group Adam, calling the fused kernel directly.
+
+    torch.optim's step wrapper (profiler record, hooks, the dynamo guard, regrouping the state
+    by device) costs ~90 µs a call here, almost as much as the kernel's update of all 140k
+    parameters of two 256×256 MLPs; PPO makes 160 such steps per HalfCheetah rollout. The
+    kernel, its arguments and the state (so `opt.state_dict()`) are those `opt.step()` uses.
+    Anything else (another optimiser, AMSGrad, state not created yet) takes `opt.step()`.
+    """
+    group = opt.param_groups[0]
+    params = group["params"]
+    states = [opt.state.get(p) for p in params]
+    if (not isinstance(opt, torch.optim.Adam) or len(opt.param_groups) != 1 or not group["fused"]
+            or group["amsgrad"] or group["maximize"] or not all(states)
+            or any(p.grad is None for p in params)):
+        opt.step()
+        return
+    steps = [st["step"] for st in states]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    torch._fused_adam_(params, [p.grad for p in params], [st["exp_avg"] for st in states],
+                       [st["exp_avg_sq"] for st in states], [], steps, lr=group["lr"],
+                       beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
+                       eps=group["eps"], amsgrad=False, maximize=False)
+
+
 def orthogonal_init(module: nn.Module, head_gain: float) -> None:
     """Orthogonal weights (gain √2, last layer `head_gain`), zero biases (Engstrom et al. 2020)."""
     linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
@@ -281,6 +307,11 @@ class RunningMeanStd:
 
     def update(self, x: np.ndarray) -> None:
         n = x.shape[0]  # hand-written mean/var: np.var's Python overhead dominates at n = 1
+        if n == 1:  # one env: the batch variance is 0 and its mean the row; same floats, 5 ops
+            delta, total = x[0] - self.mean, self.count + 1
+            self.var = (self.var * self.count + delta**2 * self.count / total) / total
+            self.mean, self.count = self.mean + delta / total, total
+            return
         batch_mean = x.sum(0) / n
         batch_var = np.square(x - batch_mean).sum(0) / n
         delta, total = batch_mean - self.mean, self.count + n

@@ -27,6 +27,7 @@ from tdrl.onpolicy import (
     FlatParameters,
     Rollout,
     SpaceInfo,
+    adam_step,
     deterministic_policy,
     evaluate_and_log,
     gae,
@@ -194,7 +195,7 @@ def update(cfg: Config, ro: Rollout, policy: Any, value: torch.nn.Module,
             loss.backward()
             if cfg.max_grad_norm is not None:
                 info["debug/grad_norm"] = params.clip_grad_norm(cfg.max_grad_norm)
-            opt.step()
+            adam_step(opt)
             infos.append(info)
     metrics = {k: torch.stack([i[k] for i in infos]).mean() for k in infos[0]}
     with torch.no_grad():  # how far the whole update moved π, on the whole batch
