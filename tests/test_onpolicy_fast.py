@@ -20,6 +20,7 @@ from tdrl.onpolicy import (
     RunningMeanStd,
     SpaceInfo,
     adam_step,
+    backward_recursion,
     inference_forward,
     make_policy,
     make_value,
@@ -163,3 +164,15 @@ def test_running_mean_std_one_row_at_a_time_matches_numpy() -> None:
     for v in x[:, 0]:
         scalar.update(np.array([v]))
     assert scalar.var.shape == () and np.isclose(scalar.var, x[:, 0].var(), rtol=1e-4)
+
+
+def test_backward_recursion_is_the_torch_loop() -> None:
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(300, 3, generator=gen)
+    decay = 0.95 * (torch.rand(300, 3, generator=gen) > 0.02).float()  # episode ends inside
+    expected = torch.empty_like(x)
+    running = torch.zeros(3)
+    for t in range(299, -1, -1):
+        running = x[t] + decay[t] * running
+        expected[t] = running
+    assert torch.equal(backward_recursion(x, decay), expected)
