@@ -176,3 +176,30 @@ def test_backward_recursion_is_the_torch_loop() -> None:
         running = x[t] + decay[t] * running
         expected[t] = running
     assert torch.equal(backward_recursion(x, decay), expected)
+
+
+def test_per_tensor_adam_state_of_older_checkpoints_loads_into_the_flat_buffer() -> None:
+    policy, value = _nets()
+    params = [*policy.parameters(), *value.parameters()]
+    opt = torch.optim.Adam(params, lr=1e-2, eps=1e-5, fused=True)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        opt.zero_grad()
+        _loss(policy, value, torch.randn(8, 4, generator=gen)).backward()
+        opt.step()
+    old_state = copy.deepcopy(opt.state_dict())
+    flat_policy, flat_value = copy.deepcopy(policy), copy.deepcopy(value)
+    flat = FlatParameters([flat_policy, flat_value])
+    flat_opt = torch.optim.Adam([flat.param], lr=1e-2, eps=1e-5, fused=True)
+    flat_opt.load_state_dict(flat.optimizer_state(old_state))
+    obs = torch.randn(8, 4, generator=gen)
+    opt.zero_grad()
+    _loss(policy, value, obs).backward()
+    opt.step()
+    flat.zero_grad()
+    _loss(flat_policy, flat_value, obs).backward()
+    adam_step(flat_opt)
+    for p, q in zip([*flat_policy.parameters(), *flat_value.parameters()], params, strict=True):
+        torch.testing.assert_close(p, q)
+    flat_state = flat_opt.state_dict()
+    assert flat.optimizer_state(flat_state) is flat_state  # a flat state passes through

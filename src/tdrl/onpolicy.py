@@ -190,7 +190,7 @@ class FlatParameters:
     """
 
     def __init__(self, modules: list[nn.Module]):
-        params = [p for m in modules for p in m.parameters()]
+        self.params = params = [p for m in modules for p in m.parameters()]
         n = sum(p.numel() for p in params)
         self.param = nn.Parameter(torch.empty(n))  # the optimiser's view of all of them
         self.param.grad = torch.zeros(n)
@@ -202,6 +202,23 @@ class FlatParameters:
                 p.data = self.param.data[offset:offset + k].view_as(p)
                 p.grad = self.param.grad[offset:offset + k].view_as(p)
                 offset += k
+
+    def optimizer_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """An optimiser state dict over the separate tensors (checkpoints written before the flat
+        buffer) as one over `param`: each per-tensor buffer concatenated in parameter order."""
+        groups = state["param_groups"]
+        if len(groups) != 1 or len(groups[0]["params"]) == 1:
+            return state  # already flat (or not ours to convert: load_state_dict will say so)
+        per_tensor = state["state"]
+        first = next(iter(per_tensor.values()), None)
+        if first is None:
+            return {"state": {}, "param_groups": [{**groups[0], "params": [0]}]}
+        flat: dict[str, Any] = {"step": first["step"]}
+        for key in ("exp_avg", "exp_avg_sq"):
+            flat[key] = torch.cat([per_tensor[i][key].flatten() if i in per_tensor
+                                   else torch.zeros(p.numel())
+                                   for i, p in zip(groups[0]["params"], self.params, strict=True)])
+        return {"state": {0: flat}, "param_groups": [{**groups[0], "params": [0]}]}
 
     def zero_grad(self) -> None:
         assert self.param.grad is not None

@@ -225,7 +225,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
         s = run.resume_state
         policy.load_state_dict(s["policy"])
         value.load_state_dict(s["value"])
-        opt.load_state_dict(s["opt"])
+        opt.load_state_dict(params.optimizer_state(s["opt"]))
         gen.set_state(s["generator"])
         collector.load_state_dict(s["collector"])
         iteration = s["iteration"]
