@@ -151,12 +151,12 @@ class GaussianPolicy(nn.Module):
         return act, diag_gaussian_log_prob(act, mu, self.log_std)
 
     def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
-        mu_fn, log_std = inference_forward(self.mu_net), self.log_std
+        mu_fn, std = inference_forward(self.mu_net), self.log_std.exp()  # σ: fixed for the pass
 
         def draw(obs: Tensor, generator: torch.Generator) -> Tensor:
             mu = mu_fn(obs)
             eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)  # as in `sample`
-            return eps.mul_(log_std.exp()).add_(mu)  # μ + σ ε
+            return eps.mul_(std).add_(mu)  # μ + σ ε
 
         return draw
 
@@ -348,7 +348,9 @@ class RunningMeanStd:
 def normalize_obs(obs: np.ndarray, rms: RunningMeanStd | None, clip: float = 10.0) -> np.ndarray:
     if rms is None:
         return obs.astype(np.float32, copy=False)
-    return np.clip((obs - rms.mean) / np.sqrt(rms.var + 1e-8), -clip, clip).astype(np.float32)
+    z = (obs - rms.mean) / np.sqrt(rms.var + 1e-8)
+    # np.clip's Python dispatch costs more than the two ufuncs it calls, at one row per step
+    return np.minimum(np.maximum(z, -clip, out=z), clip, out=z).astype(np.float32)
 
 
 # ---- return estimators Ψ_t ---------------------------------------------------------------
@@ -477,7 +479,7 @@ class Collector:
 
     def env_action(self, act: torch.Tensor) -> np.ndarray:
         a = act.numpy()
-        return a if self.info.discrete else np.clip(a, self.low, self.high)
+        return a if self.info.discrete else np.minimum(np.maximum(a, self.low), self.high)
 
     def scale_rewards(self, rew: np.ndarray, ended: np.ndarray) -> np.ndarray:
         """r / std(discounted return) when return normalisation is on (reward scaling)."""
