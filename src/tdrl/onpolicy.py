@@ -35,6 +35,34 @@ Pair = tuple[torch.Tensor, torch.Tensor]
 # ---- policies ----------------------------------------------------------------------------
 
 
+def inference_forward(net: nn.Module) -> Callable[[Tensor], Tensor]:
+    """The function `net` computes, as plain addmm / activation calls on its live parameters.
+
+    For the per-env-step forward under no_grad: at batch 1 the nn.Module call machinery (six
+    `_call_impl`s for a 2-hidden-layer MLP) costs more than the matrix products. Anything but
+    an `mlp()`-style stack of Linear and ReLU/Tanh layers falls back to `net` itself.
+    """
+    activations: dict[type[nn.Module], Callable[[Tensor], Tensor]] = {
+        nn.ReLU: torch.relu_, nn.Tanh: torch.tanh_}
+    layers: list[list[Any]] = []  # [Wᵀ (view, tracks optimiser steps), b, activation | None]
+    for m in net if isinstance(net, nn.Sequential) else [net]:
+        if isinstance(m, nn.Linear) and m.bias is not None:
+            layers.append([m.weight.t(), m.bias, None])
+        elif type(m) in activations and layers and layers[-1][2] is None:
+            layers[-1][2] = activations[type(m)]
+        else:
+            return net
+
+    def forward(x: Tensor) -> Tensor:
+        for w_t, b, act in layers:
+            x = torch.addmm(b, x, w_t)
+            if act is not None:
+                x = act(x)
+        return x
+
+    return forward
+
+
 def diag_gaussian_log_prob(act: Tensor, mu: Tensor, log_std: Tensor) -> Tensor:
     """log π(a|s) = −½ (Σ_i ((a_i − μ_i)² / σ_i² + 2 log σ_i) + k log 2π) (lecture); (B,)."""
     k = act.shape[-1]
@@ -52,6 +80,11 @@ class StochasticPolicy(Protocol):
 
     def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         """(log π(a|s), H[π(·|s)]), both (B,)."""
+        ...
+
+    def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
+        """a ~ π(·|s) only, for one collection pass (the collector gets log π for the whole
+        rollout at once afterwards); draws the same random numbers as `sample`."""
         ...
 
     def mode(self, obs: torch.Tensor) -> torch.Tensor:
@@ -78,6 +111,16 @@ class CategoricalPolicy(nn.Module):
         cdf = logp_all.exp().cumsum(-1)  # (B, A)
         act = (cdf < u).sum(-1, keepdim=True).clamp_(max=logp_all.shape[-1] - 1)  # (B, 1)
         return act.squeeze(-1), logp_all.gather(-1, act).squeeze(-1)
+
+    def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
+        logits_fn = inference_forward(self.logits_net)
+
+        def draw(obs: Tensor, generator: torch.Generator) -> Tensor:
+            u = torch.rand((obs.shape[0], 1), generator=generator)  # as in `sample`
+            cdf = torch.softmax(logits_fn(obs), -1).cumsum_(-1)  # (B, A)
+            return (cdf < u).sum(-1).clamp_(max=cdf.shape[-1] - 1)  # (B,)
+
+        return draw
 
     def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         logp_all = self(obs)
@@ -107,6 +150,16 @@ class GaussianPolicy(nn.Module):
         act = mu + self.log_std.exp() * eps  # unclipped: the env sees a clipped copy
         return act, diag_gaussian_log_prob(act, mu, self.log_std)
 
+    def sampler(self) -> Callable[[Tensor, torch.Generator], Tensor]:
+        mu_fn, std = inference_forward(self.mu_net), self.log_std.exp()  # σ: fixed for the pass
+
+        def draw(obs: Tensor, generator: torch.Generator) -> Tensor:
+            mu = mu_fn(obs)
+            eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)  # as in `sample`
+            return eps.mul_(std).add_(mu)  # μ + σ ε
+
+        return draw
+
     def log_prob_entropy(self, obs: Tensor, act: Tensor) -> Pair:
         mu = self.mu_net(obs)
         # H = Σ_i (log σ_i + ½ log 2πe), the same for every state
@@ -123,6 +176,87 @@ def clip_grad_norm(params: list[nn.Parameter], max_norm: float) -> Tensor:
     norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
     torch._foreach_mul_(grads, torch.clamp(max_norm / (norm + 1e-6), max=1.0))
     return norm
+
+
+class FlatParameters:
+    """The parameters of some modules as views into one buffer, their gradients into another.
+
+    Same parameters, same optimiser maths, fewer kernels: with ~14 small tensors per update the
+    per-tensor loops of Adam, gradient clipping and zero_grad cost more than the arithmetic, so
+    the optimiser is given the one flat tensor `param` instead. The modules keep their own
+    nn.Parameters (state dicts unchanged); their `.data` and `.grad` are views into the buffers
+    (backward accumulates into an existing .grad in place), so `zero_grad` here must be used,
+    never one that sets the module gradients to None.
+    """
+
+    def __init__(self, modules: list[nn.Module]):
+        self.params = params = [p for m in modules for p in m.parameters()]
+        n = sum(p.numel() for p in params)
+        self.param = nn.Parameter(torch.empty(n))  # the optimiser's view of all of them
+        self.param.grad = torch.zeros(n)
+        offset = 0
+        with torch.no_grad():
+            for p in params:
+                k = p.numel()
+                self.param[offset:offset + k].copy_(p.flatten())
+                p.data = self.param.data[offset:offset + k].view_as(p)
+                p.grad = self.param.grad[offset:offset + k].view_as(p)
+                offset += k
+
+    def optimizer_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """An optimiser state dict over the separate tensors (checkpoints written before the flat
+        buffer) as one over `param`: each per-tensor buffer concatenated in parameter order."""
+        groups = state["param_groups"]
+        if len(groups) != 1 or len(groups[0]["params"]) == 1:
+            return state  # already flat (or not ours to convert: load_state_dict will say so)
+        per_tensor = state["state"]
+        first = next(iter(per_tensor.values()), None)
+        if first is None:
+            return {"state": {}, "param_groups": [{**groups[0], "params": [0]}]}
+        flat: dict[str, Any] = {"step": first["step"]}
+        for key in ("exp_avg", "exp_avg_sq"):
+            flat[key] = torch.cat([per_tensor[i][key].flatten() if i in per_tensor
+                                   else torch.zeros(p.numel())
+                                   for i, p in zip(groups[0]["params"], self.params, strict=True)])
+        return {"state": {0: flat}, "param_groups": [{**groups[0], "params": [0]}]}
+
+    def zero_grad(self) -> None:
+        assert self.param.grad is not None
+        self.param.grad.zero_()
+
+    def clip_grad_norm(self, max_norm: float) -> Tensor:
+        """g ← g · min(1, max_norm / ‖g‖) over all parameters at once; returns ‖g‖ (no sync)."""
+        grad = self.param.grad
+        assert grad is not None
+        norm = torch.linalg.vector_norm(grad)
+        grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
+        return norm
+
+
+def adam_step(opt: torch.optim.Optimizer) -> None:
+    """`opt.step()` for a fused single-group Adam, calling the fused kernel directly.
+
+    torch.optim's step wrapper (profiler record, hooks, the dynamo guard, regrouping the state
+    by device) costs ~90 µs a call here, almost as much as the kernel's update of all 140k
+    parameters of two 256×256 MLPs; PPO makes 160 such steps per HalfCheetah rollout. The
+    kernel, its arguments and the state (so `opt.state_dict()`) are those `opt.step()` uses.
+    Anything else (another optimiser, AMSGrad, state not created yet) takes `opt.step()`.
+    """
+    group = opt.param_groups[0]
+    params = group["params"]
+    states = [opt.state.get(p) for p in params]
+    if (not isinstance(opt, torch.optim.Adam) or len(opt.param_groups) != 1 or not group["fused"]
+            or group["amsgrad"] or group["maximize"] or not all(states)
+            or any(p.grad is None for p in params)):
+        opt.step()
+        return
+    steps = [st["step"] for st in states]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    torch._fused_adam_(params, [p.grad for p in params], [st["exp_avg"] for st in states],
+                       [st["exp_avg_sq"] for st in states], [], steps, lr=group["lr"],
+                       beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
+                       eps=group["eps"], amsgrad=False, maximize=False)
 
 
 def orthogonal_init(module: nn.Module, head_gain: float) -> None:
@@ -190,6 +324,11 @@ class RunningMeanStd:
 
     def update(self, x: np.ndarray) -> None:
         n = x.shape[0]  # hand-written mean/var: np.var's Python overhead dominates at n = 1
+        if n == 1:  # one env: the batch variance is 0 and its mean the row; same floats, 5 ops
+            delta, total = x[0] - self.mean, self.count + 1
+            self.var = (self.var * self.count + delta**2 * self.count / total) / total
+            self.mean, self.count = self.mean + delta / total, total
+            return
         batch_mean = x.sum(0) / n
         batch_var = np.square(x - batch_mean).sum(0) / n
         delta, total = batch_mean - self.mean, self.count + n
@@ -209,7 +348,9 @@ class RunningMeanStd:
 def normalize_obs(obs: np.ndarray, rms: RunningMeanStd | None, clip: float = 10.0) -> np.ndarray:
     if rms is None:
         return obs.astype(np.float32, copy=False)
-    return np.clip((obs - rms.mean) / np.sqrt(rms.var + 1e-8), -clip, clip).astype(np.float32)
+    z = (obs - rms.mean) / np.sqrt(rms.var + 1e-8)
+    # np.clip's Python dispatch costs more than the two ufuncs it calls, at one row per step
+    return np.minimum(np.maximum(z, -clip, out=z), clip, out=z).astype(np.float32)
 
 
 # ---- return estimators Ψ_t ---------------------------------------------------------------
@@ -221,12 +362,23 @@ def reward_to_go(rew: torch.Tensor, episode_end: torch.Tensor, gamma: float = 1.
     The sum stops at the episode's end; a tail still running at the rollout's end sums only
     the rewards seen so far (callers either mask such tails out or bootstrap them).
     """
-    out = torch.empty_like(rew)
-    running = torch.zeros_like(rew[0])
-    for t in range(rew.shape[0] - 1, -1, -1):
-        running = rew[t] + gamma * (1.0 - episode_end[t]) * running
+    return backward_recursion(rew, gamma * (1.0 - episode_end))
+
+
+def backward_recursion(x: Tensor, decay: Tensor) -> Tensor:
+    """y_t = x_t + decay_t · y_{t+1}, y_T = 0, backwards over the time axis; (T, N) -> (T, N).
+
+    A loop over T in numpy on views of the tensors: the recursion is sequential in t, and
+    per step a numpy op on N numbers costs a fraction of a torch op (6.6 -> 0.5 ms at T = 512).
+    The same float32 operations in the same order as the torch loop, so the same numbers.
+    """
+    x_np, decay_np = x.numpy(), decay.numpy()
+    out = np.empty_like(x_np)
+    running = np.zeros_like(x_np[0])
+    for t in range(x_np.shape[0] - 1, -1, -1):
+        running = x_np[t] + decay_np[t] * running
         out[t] = running
-    return out
+    return torch.from_numpy(out)
 
 
 def episode_return(rew: Tensor, episode_end: Tensor, gamma: float = 1.0) -> Tensor:
@@ -261,12 +413,7 @@ def gae(rew: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
     `next_state_values`). λ = 1 gives Monte-Carlo returns minus V; λ = 0 the one-step TD error.
     """
     delta = rew + gamma * next_values - values  # (T, N)
-    adv = torch.empty_like(rew)
-    running = torch.zeros_like(rew[0])
-    for t in range(rew.shape[0] - 1, -1, -1):
-        running = delta[t] + gamma * lam * (1.0 - episode_end[t]) * running
-        adv[t] = running
-    return adv
+    return backward_recursion(delta, gamma * lam * (1.0 - episode_end))  # Â_t = δ_t + γλ Â_{t+1}
 
 
 def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -332,7 +479,7 @@ class Collector:
 
     def env_action(self, act: torch.Tensor) -> np.ndarray:
         a = act.numpy()
-        return a if self.info.discrete else np.clip(a, self.low, self.high)
+        return a if self.info.discrete else np.minimum(np.maximum(a, self.low), self.high)
 
     def scale_rewards(self, rew: np.ndarray, ended: np.ndarray) -> np.ndarray:
         """r / std(discounted return) when return normalisation is on (reward scaling)."""
@@ -346,35 +493,42 @@ class Collector:
     @torch.no_grad()
     def collect(self, policy: Any, value: nn.Module | None, steps: int, generator: torch.Generator,
                 complete_episodes: bool, max_factor: int = 4) -> Rollout:
-        """`steps` per sub-env (fixed) or ≥ `steps` until each sub-env's episode ends (complete)."""
+        """`steps` per sub-env (fixed) or ≥ `steps` until each sub-env's episode ends (complete).
+
+        Only the action needs the networks inside the env loop; log π_θold(a|s), V(s_t), V(s_T)
+        and V(true final obs) use the same parameters (nothing is updated during collection),
+        so they are computed afterwards in one batched forward each: the same numbers at a
+        fraction of the per-call overhead of T·N single-observation forwards.
+        """
         assert self.raw_obs is not None, "call reset() first"
         n = self.num_envs
+        draw = policy.sampler()
         active = np.ones(n, dtype=bool)
-        tensors: dict[str, list[torch.Tensor]] = {"obs": [], "act": [], "logp": [], "values": []}
+        obs_seq: list[Tensor] = []
+        act_seq: list[Tensor] = []
         arrays: dict[str, list[np.ndarray]] = {"rew": [], "terminated": [], "truncated": [],
-                                               "final_values": [], "mask": []}
-        no_value = torch.zeros(n)
+                                               "mask": []}
+        final_obs: list[tuple[int, np.ndarray, np.ndarray]] = []  # (t, sub-envs, normalised obs)
         obs = self.observe(self.raw_obs, update=True)
         t = 0
         while True:
-            act, logp = policy.sample(obs, generator)
-            v = value(obs).squeeze(-1) if value is not None else no_value
+            act = draw(obs, generator)
             raw_next, rew, term, trunc, infos = self.envs.step(self.env_action(act))
             trunc = trunc & ~term
             ended = term | trunc
-            final_v = np.zeros(n, np.float32)
             if value is not None and trunc.any():
                 idx = np.flatnonzero(trunc)
-                real = normalize_obs(real_next_obs(raw_next, infos)[idx], self.obs_rms)
-                final_v[idx] = value(torch.from_numpy(real)).squeeze(-1).numpy()
+                # normalised now: the statistics must be those the step's own obs saw
+                final_obs.append((t, idx, normalize_obs(real_next_obs(raw_next, infos)[idx],
+                                                        self.obs_rms)))
             if "_episode" in infos:  # only episodes that belong to the batch are reported
                 self.episodes += [ep for ep, i in zip(finished_episodes(infos), np.flatnonzero(
                     infos["_episode"]), strict=True) if active[i]]
-            for key, tensor in (("obs", obs), ("act", act), ("logp", logp), ("values", v)):
-                tensors[key].append(tensor)
+            obs_seq.append(obs)
+            act_seq.append(act)
             for key, array in (("rew", self.scale_rewards(np.asarray(rew, np.float64), ended)),
                                ("terminated", term), ("truncated", trunc),
-                               ("final_values", final_v), ("mask", active.copy())):
+                               ("mask", active.copy())):
                 arrays[key].append(array)
             t += 1
             self.raw_obs = raw_next
@@ -388,12 +542,29 @@ class Collector:
                 break
             if t >= max_factor * steps:  # an episode that never ends cannot be used whole
                 break
-        last_v = value(obs).squeeze(-1) if value is not None else no_value
-        stacked = {k: torch.stack(v) for k, v in tensors.items()}
-        stacked |= {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in arrays.items()}
+        stacked = {k: torch.from_numpy(np.stack(v).astype(np.float32)) for k, v in arrays.items()}
+        stacked["obs"], stacked["act"] = torch.stack(obs_seq), torch.stack(act_seq)
+        flat_obs, flat_act = stacked["obs"].flatten(0, 1), stacked["act"].flatten(0, 1)
+        stacked["logp"] = policy.log_prob_entropy(flat_obs, flat_act)[0].view(t, n)
+        stacked["values"], last_v, stacked["final_values"] = self._values(
+            value, flat_obs, obs, final_obs, t)
         if complete_episodes:
             stacked["mask"] = stacked["mask"] * _complete_mask(stacked)
         return Rollout(last_values=last_v, **stacked)
+
+    def _values(self, value: nn.Module | None, flat_obs: Tensor, last_obs: Tensor,
+                final_obs: list[tuple[int, np.ndarray, np.ndarray]], t: int) -> tuple[Tensor, ...]:
+        """V(s_t) (T, N), V(s_T) (N,) and V(true final obs) where truncated (T, N), in one forward."""
+        n = self.num_envs
+        final_v = torch.zeros(t, n)
+        if value is None:
+            return torch.zeros(t, n), torch.zeros(n), final_v
+        parts = [flat_obs, last_obs] + [torch.from_numpy(o) for _, _, o in final_obs]
+        v = value(torch.cat(parts)).squeeze(-1)
+        for (step, idx, _), v_final in zip(final_obs, v[(t + 1) * n:].split(
+                [len(idx) for _, idx, _ in final_obs]), strict=True):
+            final_v[step, torch.from_numpy(idx)] = v_final
+        return v[:t * n].view(t, n), v[t * n:(t + 1) * n], final_v
 
     def pop_episodes(self) -> list[tuple[float, int]]:
         out, self.episodes = self.episodes, []
