@@ -25,6 +25,7 @@ from torch import nn
 from tdrl.envs.vector import finished_episodes, real_next_obs
 from tdrl.errors import UserError
 from tdrl.nets import mlp
+from tdrl.optim import fused_adam_step
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 LOG_2PI = math.log(2.0 * math.pi)
@@ -234,29 +235,13 @@ class FlatParameters:
 
 
 def adam_step(opt: torch.optim.Optimizer) -> None:
-    """`opt.step()` for a fused single-group Adam, calling the fused kernel directly.
-
-    torch.optim's step wrapper (profiler record, hooks, the dynamo guard, regrouping the state
-    by device) costs ~90 µs a call here, almost as much as the kernel's update of all 140k
-    parameters of two 256×256 MLPs; PPO makes 160 such steps per HalfCheetah rollout. The
-    kernel, its arguments and the state (so `opt.state_dict()`) are those `opt.step()` uses.
-    Anything else (another optimiser, AMSGrad, state not created yet) takes `opt.step()`.
-    """
-    group = opt.param_groups[0]
-    params = group["params"]
-    states = [opt.state.get(p) for p in params]
-    if (not isinstance(opt, torch.optim.Adam) or len(opt.param_groups) != 1 or not group["fused"]
-            or group["amsgrad"] or group["maximize"] or not all(states)
-            or any(p.grad is None for p in params)):
+    """`opt.step()` on the gradients in `.grad`, through `tdrl.optim.fused_adam_step` where it
+    applies: torch.optim's step wrapper costs ~90 µs a call here, almost as much as the fused
+    kernel's update of all 140k parameters of two 256×256 MLPs, and PPO makes 160 such steps
+    per HalfCheetah rollout."""
+    grads = [p.grad for p in opt.param_groups[0]["params"]]
+    if any(g is None for g in grads) or not fused_adam_step(opt, grads):  # type: ignore[arg-type]
         opt.step()
-        return
-    steps = [st["step"] for st in states]
-    torch._foreach_add_(steps, 1)
-    beta1, beta2 = group["betas"]
-    torch._fused_adam_(params, [p.grad for p in params], [st["exp_avg"] for st in states],
-                       [st["exp_avg_sq"] for st in states], [], steps, lr=group["lr"],
-                       beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
-                       eps=group["eps"], amsgrad=False, maximize=False)
 
 
 def orthogonal_init(module: nn.Module, head_gain: float) -> None:

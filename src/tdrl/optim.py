@@ -28,21 +28,31 @@ def _lean(optimizer: torch.optim.Optimizer) -> bool:
         not group.get("decoupled_weight_decay", False) and not group["differentiable"]
 
 
-def apply_gradients(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor]) -> None:
-    """`optimizer.step()` with `grads` as the gradients of its (single group of) parameters."""
+def fused_adam_step(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor]) -> bool:
+    """`optimizer.step()` with gradients `grads` (one per parameter of its single group), run as
+    torch's functional fused Adam on the optimiser's own state; False (nothing done) where that
+    would not be exactly `step()`: another optimiser, AMSGrad, or no state yet (first step)."""
+    if not _lean(optimizer):
+        return False
     group = optimizer.param_groups[0]
     params: list[torch.Tensor] = group["params"]
     state = optimizer.state
-    if _lean(optimizer) and all(p in state for p in params):
-        moments = [state[p] for p in params]
-        functional_adam(params, grads, [m["exp_avg"] for m in moments],
-                        [m["exp_avg_sq"] for m in moments], [], [m["step"] for m in moments],
-                        fused=True, amsgrad=False, beta1=group["betas"][0],
-                        beta2=group["betas"][1], lr=group["lr"],
-                        weight_decay=group["weight_decay"], eps=group["eps"],
-                        maximize=group["maximize"])
+    if not all(p in state for p in params):
+        return False
+    moments = [state[p] for p in params]
+    functional_adam(params, grads, [m["exp_avg"] for m in moments],
+                    [m["exp_avg_sq"] for m in moments], [], [m["step"] for m in moments],
+                    fused=True, amsgrad=False, beta1=group["betas"][0], beta2=group["betas"][1],
+                    lr=group["lr"], weight_decay=group["weight_decay"], eps=group["eps"],
+                    maximize=group["maximize"])
+    return True
+
+
+def apply_gradients(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor]) -> None:
+    """`optimizer.step()` with `grads` as the gradients of its (single group of) parameters."""
+    if fused_adam_step(optimizer, grads):
         return
-    # first step (creates the state) or an optimiser the lean path does not cover
+    params = optimizer.param_groups[0]["params"]
     for p, g in zip(params, grads, strict=True):
         p.grad = g
     optimizer.step()

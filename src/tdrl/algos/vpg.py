@@ -44,7 +44,7 @@ from tdrl.onpolicy import (
     space_info,
 )
 from tdrl.run import Run
-from tdrl.utils import seed_everything
+from tdrl.utils import flush_denormals, seed_everything
 
 Estimator = Literal["return", "reward_to_go", "advantage"]
 
@@ -188,6 +188,11 @@ def update(cfg: Config, ro: Rollout, policy: torch.nn.Module, value: torch.nn.Mo
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
+    with flush_denormals():  # Adam's second moments decay into slow denormal floats
+        return _train(cfg, run)
+
+
+def _train(cfg: Config, run: Run) -> dict[str, Any]:
     seed_everything(cfg.seed)
     envs = make_vec_env(cfg.env, cfg.num_envs, cfg.env_kwargs)
     info = space_info(envs.single_observation_space, envs.single_action_space, cfg.env)
