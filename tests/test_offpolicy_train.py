@@ -177,11 +177,12 @@ def test_presets_exist_load_strictly_and_cite_a_source(algo: str) -> None:
 
 
 # ---- Pendulum-v1 learning runs (minutes): pytest -m slow ----------------------------------
+# the target for SAC and TD3: evaluation return >= -200 within 15k env steps
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("algo", "steps", "threshold"),
-                         [("sac", 15_000, -300.0), ("td3", 20_000, -300.0),
+                         [("sac", 15_000, -200.0), ("td3", 15_000, -200.0),
                           ("ddpg", 20_000, -300.0)])
 def test_pendulum_learns(algo: str, steps: int, threshold: float, tmp_path: Path) -> None:
     result = tdrl.train(algo, "Pendulum-v1", run_dir=tmp_path / algo, progress=False,
