@@ -145,7 +145,7 @@ def test_round_with_shared_targets_equals_one_update_at_a_time():
             for i in range(7):
                 sl = slice(8 * i, 8 * (i + 1))
                 s = Sample(Batch(*(t[sl] for t in big.batch)), big.discount[sl],
-                           big.weights[sl], big.idx[sl])
+                           None, big.idx[sl])
                 update(q_net, target, opt, s, cfg)
                 if (1 + i + 1) % 3 == 0:
                     target.load_state_dict(q_net.state_dict())

@@ -33,7 +33,7 @@ from tdrl.buffers import Batch, ReplayBuffer
 class Sample(NamedTuple):
     batch: Batch  # rew is the n-step return R, next_obs is s_{t+m}, terminated at s_{t+m}
     discount: torch.Tensor  # (B,) γ^m, the factor in front of the bootstrap
-    weights: torch.Tensor  # (B,) importance weights (ones for uniform replay)
+    weights: torch.Tensor | None  # (B,) importance weights; None for uniform replay (all 1)
     idx: torch.Tensor  # (B,) slot indices, for priority updates
 
 
@@ -86,6 +86,11 @@ class VectorReplay:
         self.n_step = 1  # set by the sampler: how many newest steps are still incomplete
         self._arange = torch.arange(num_envs)
         self._all_transitions = torch.ones(num_envs, dtype=torch.bool)
+        # NumPy views of the same (CPU) storage: writing one env step through them costs ~1 µs a
+        # column, a torch slice assignment ~10 µs (its dispatch dominates at these sizes)
+        b = self.base
+        self._columns = tuple(t.numpy() for t in (b.obs, b.next_obs, b.act, b.rew, b.terminated,
+                                                  self.ends))
 
     def filled(self) -> int:
         return len(self.base)
@@ -94,15 +99,15 @@ class VectorReplay:
             terminated: np.ndarray, truncated: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Store one env step of all envs; returns (written slots, which are transitions)."""
         b, n, pos = self.base, self.num_envs, self.base.pos
-        # slots pos..pos+n never wrap (num_slots is a multiple of n), so plain slice copies do;
-        # ReplayBuffer.add's general index_put path costs ~10× more per env step
+        # slots pos..pos+n never wrap (num_slots is a multiple of n), so plain slice copies do
         rows = slice(pos, pos + n)
-        b.obs[rows] = torch.from_numpy(np.asarray(obs)).reshape(b.obs[rows].shape)
-        b.next_obs[rows] = torch.from_numpy(np.asarray(next_obs)).reshape(b.obs[rows].shape)
-        b.act[rows] = torch.from_numpy(np.asarray(act))
-        b.rew[rows] = torch.from_numpy(np.asarray(rew, dtype=np.float32))
-        b.terminated[rows] = torch.from_numpy(np.asarray(terminated, dtype=np.float32))
-        self.ends[rows] = torch.from_numpy(np.logical_or(terminated, truncated).astype(np.float32))
+        obs_, next_obs_, act_, rew_, terminated_, ends_ = self._columns
+        obs_[rows] = np.asarray(obs).reshape(obs_[rows].shape)  # NumPy casts to the store's dtype
+        next_obs_[rows] = np.asarray(next_obs).reshape(obs_[rows].shape)
+        act_[rows] = np.asarray(act).reshape(n)
+        rew_[rows] = rew
+        terminated_[rows] = terminated
+        ends_[rows] = np.logical_or(terminated, truncated)
         b.pos = (pos + n) % self.num_slots
         b.size = min(b.size + n, self.num_slots)
         return self._arange + pos, self._all_transitions
@@ -303,7 +308,7 @@ class UniformSampler:
     def sample(self, batch_size: int, gamma: float, n_step: int) -> Sample:
         idx = self.draw(batch_size)
         batch, discount = self.memory.gather(idx, gamma, n_step)
-        return Sample(batch, discount, torch.ones_like(discount), idx)
+        return Sample(batch, discount, None, idx)
 
     def added(self, slots: torch.Tensor, is_transition: torch.Tensor) -> None:
         pass

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.optim.adam import adam as functional_adam
 
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
 from tdrl.config import check_run_settings, from_dict
@@ -52,14 +53,18 @@ def td_target(rew: torch.Tensor, terminated: torch.Tensor, discount: torch.Tenso
     return rew + discount * (1.0 - terminated) * next_v
 
 
-def dqn_loss(q_sa: torch.Tensor, y: torch.Tensor, weights: torch.Tensor,
+def dqn_loss(q_sa: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None,
              kind: str) -> torch.Tensor:
-    """(1/N) Σ w_i ℓ(Q_φ(s_i, a_i) − y_i); ℓ = square (lecture) or Huber (2015's error clipping)."""
+    """(1/N) Σ w_i ℓ(Q_φ(s_i, a_i) − y_i); ℓ = square (lecture) or Huber (2015's error clipping).
+
+    `weights` None means w_i = 1 (uniform replay): the same mean without a multiply by ones.
+    """
+    reduction = "mean" if weights is None else "none"
     if kind == "mse":
-        per_sample = (q_sa - y).square()
+        per_sample = F.mse_loss(q_sa, y, reduction=reduction)
     else:  # Huber with δ = 1: quadratic in |δ| ≤ 1, linear beyond, i.e. the gradient is clipped
-        per_sample = F.smooth_l1_loss(q_sa, y, reduction="none", beta=1.0)
-    return (weights * per_sample).mean()
+        per_sample = F.smooth_l1_loss(q_sa, y, reduction=reduction, beta=1.0)
+    return per_sample if weights is None else (weights * per_sample).mean()
 
 
 def targets(q_net: nn.Module, target_net: nn.Module, sample: Sample, double: bool
@@ -84,13 +89,49 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
         y = targets(q_net, target_net, sample, cfg.double)
     q_sa = q_net(b.obs).gather(1, b.act.long().view(-1, 1)).squeeze(1)  # Q_φ(s_i, a_i), (B,)
     loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    grad_norm = (torch.nn.utils.clip_grad_norm_(q_net.parameters(), cfg.max_grad_norm, foreach=True)
-                 if cfg.max_grad_norm is not None else torch.zeros(()))
+    params = optimizer.param_groups[0]["params"]
+    grads = list(torch.autograd.grad(loss, params))  # ∇_φ L; φ⁻ and s take no part
+    grad_norm = (clip_grad_norm(grads, cfg.max_grad_norm) if cfg.max_grad_norm is not None
+                 else torch.zeros(()))
+    apply_gradients(optimizer, params, grads)
+    metrics = {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(),
+               "debug/grad_norm": grad_norm}
+    if sample.weights is not None:  # prioritised replay's new priorities |δ_i|
+        metrics["td_abs"] = (q_sa.detach() - y).abs()
+    return metrics
+
+
+def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Scale g so that ‖g‖₂ ≤ max_norm (torch's clip_grad_norm_ without its per-call grouping)."""
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp_(max=1.0))
+    return total
+
+
+def apply_gradients(optimizer: torch.optim.Optimizer, params: list[torch.Tensor],
+                    grads: list[torch.Tensor]) -> None:
+    """optimizer.step() with the gradients `grads`.
+
+    A fused Adam with initialised state runs torch's functional Adam on that state directly:
+    the same update, without step()'s per-call hooks, profiler range and state lookups, which
+    cost as much as the fused kernel itself on a 256×256 MLP.
+    """
+    group, state = optimizer.param_groups[0], optimizer.state
+    plain_adam = (isinstance(optimizer, torch.optim.Adam) and group["fused"] and not group["amsgrad"]
+                  and not group.get("decoupled_weight_decay", False))
+    if plain_adam and len(state) == len(params):  # state exists after the first step()
+        moments = [state[p] for p in params]
+        functional_adam(
+            params, grads, [m["exp_avg"] for m in moments], [m["exp_avg_sq"] for m in moments],
+            [], [m["step"] for m in moments], fused=True, amsgrad=False,
+            beta1=group["betas"][0], beta2=group["betas"][1], lr=group["lr"],
+            weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
+        return
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g
     optimizer.step()
-    return {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(),
-            "debug/grad_norm": grad_norm, "td_abs": (q_sa.detach() - y).abs()}
+    for p in params:
+        p.grad = None
 
 
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
@@ -452,16 +493,15 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
     uniform = isinstance(sampler, UniformSampler)
     if uniform:  # D does not change during a round: draw all minibatches at once (fewer ops)
         big = sampler.sample(n_updates * cfg.batch_size, cfg.gamma, cfg.n_step)
-        chunks = list(zip(*(t.split(cfg.batch_size) for t in (*big.batch, big.discount,
-                                                                big.weights, big.idx)),
+        chunks = list(zip(*(t.split(cfg.batch_size) for t in (*big.batch, big.discount, big.idx)),
                           strict=True))
     metrics: dict[str, torch.Tensor] = {}
     y_seg: list[torch.Tensor] = []
     for i in range(n_updates):
         y = None
         if uniform:
-            *fields, discount, weights, idx = chunks[i]
-            sample = Sample(type(big.batch)(*fields), discount, weights, idx)
+            *fields, discount, idx = chunks[i]
+            sample = Sample(type(big.batch)(*fields), discount, None, idx)
             if not cfg.double:  # φ⁻ is fixed until the next copy: one forward for all its batches
                 if not y_seg:
                     y_seg = _segment_targets(target_net, big, i, n_updates, updates, cfg)
@@ -469,7 +509,8 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
         else:
             sample = sampler.sample(cfg.batch_size, cfg.gamma, cfg.n_step)
         metrics = update(q_net, target_net, optimizer, sample, cfg, y)
-        sampler.update_priorities(sample.idx, metrics["td_abs"])
+        if "td_abs" in metrics:
+            sampler.update_priorities(sample.idx, metrics["td_abs"])
         if (updates + i + 1) % cfg.target_update_interval == 0:
             if cfg.tau == 1.0:  # φ⁻ ← φ
                 with torch.no_grad():
