@@ -152,3 +152,43 @@ def test_round_with_shared_targets_equals_one_update_at_a_time():
         results.append([p.detach().clone() for p in q_net.parameters()])
     for a, b in zip(*results, strict=True):
         torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("kind", ["huber", "mse"])
+@pytest.mark.parametrize("weighted", [False, True])
+def test_hand_written_backprop_equals_autograd(kind, weighted):
+    from tdrl.algos.dqn import mlp_loss_and_grads
+
+    torch.manual_seed(0)
+    net = build_q_network(Config(hidden_sizes=(16, 8)), (3,), 4)
+    assert net.relu_mlp is not None and len(net.relu_mlp) == 3
+    obs, act, y = torch.randn(10, 3), torch.randint(0, 4, (10, 1)), 3.0 * torch.randn(10)
+    w = torch.rand(10) if weighted else None  # large |δ| too: Huber's clipped branch is hit
+    q_sa = net(obs).gather(1, act).squeeze(1)
+    loss = dqn_loss(q_sa, y, w, kind)
+    expected = torch.autograd.grad(loss, list(net.parameters()))
+    loss_h, q_sa_h, grads = mlp_loss_and_grads(net.relu_mlp, obs, act, y, w, kind)
+    torch.testing.assert_close(loss_h, loss.detach())
+    torch.testing.assert_close(q_sa_h, q_sa.detach())
+    assert [g.shape for g in grads] == [g.shape for g in expected]
+    for g, e in zip(grads, expected, strict=True):
+        torch.testing.assert_close(g, e, rtol=1e-6, atol=1e-7)
+
+
+def test_only_plain_relu_mlps_take_the_hand_written_path():
+    assert build_q_network(Config(hidden_sizes=(8,), dueling=True), (3,), 2).relu_mlp is None
+    assert build_q_network(Config(network="dqn2013"), (4, 84, 84), 6).relu_mlp is None
+    assert build_q_network(Config(hidden_sizes=(8,)), (3,), 2).relu_mlp is not None  # no features
+
+
+def test_numpy_acting_policy_equals_torch_and_follows_updates():
+    from tdrl.algos.dqn import acting_policy, greedy_actions
+
+    torch.manual_seed(0)
+    net = build_q_network(Config(hidden_sizes=(32, 32)), (4,), 3)
+    act = acting_policy(net, torch.device("cpu"))
+    obs = np.random.default_rng(0).normal(size=(200, 4)).astype(np.float32)
+    np.testing.assert_array_equal(act(obs), greedy_actions(net, obs, torch.device("cpu")))
+    with torch.no_grad():  # an in-place update of φ (as the optimiser does) is seen at once
+        net.relu_mlp[-1].bias.copy_(torch.tensor([0.0, 1e3, 0.0]))
+    assert (act(obs) == 1).all()

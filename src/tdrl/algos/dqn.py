@@ -15,6 +15,7 @@ Termination stops bootstrapping; truncation (time limit) bootstraps from the tru
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -87,10 +88,15 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
     b = sample.batch
     if y is None:
         y = targets(q_net, target_net, sample, cfg.double)
-    q_sa = q_net(b.obs).gather(1, b.act.long().view(-1, 1)).squeeze(1)  # Q_φ(s_i, a_i), (B,)
-    loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
+    act = b.act.long().view(-1, 1)  # (B, 1)
     params = optimizer.param_groups[0]["params"]
-    grads = list(torch.autograd.grad(loss, params))  # ∇_φ L; φ⁻ and s take no part
+    layers = getattr(q_net, "relu_mlp", None)
+    if layers is not None and len(params) == 2 * len(layers) and params[0] is layers[0].weight:
+        loss, q_sa, grads = mlp_loss_and_grads(layers, b.obs, act, y, sample.weights, cfg.loss)
+    else:
+        q_sa = q_net(b.obs).gather(1, act).squeeze(1)  # Q_φ(s_i, a_i), (B,)
+        loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
+        grads = list(torch.autograd.grad(loss, params))  # ∇_φ L; φ⁻ and s take no part
     grad_norm = (clip_grad_norm(grads, cfg.max_grad_norm) if cfg.max_grad_norm is not None
                  else torch.zeros(()))
     apply_gradients(optimizer, params, grads)
@@ -99,6 +105,38 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
     if sample.weights is not None:  # prioritised replay's new priorities |δ_i|
         metrics["td_abs"] = (q_sa.detach() - y).abs()
     return metrics
+
+
+def mlp_loss_and_grads(layers: list[nn.Linear], obs: torch.Tensor, act: torch.Tensor,
+                       y: torch.Tensor, weights: torch.Tensor | None, kind: str
+                       ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    """(L(φ), Q_φ(s_i, a_i), ∇_φ L) for a ReLU MLP Q-network, backpropagation written out.
+
+    Forward h_0 = s, h_k = relu(W_k h_{k−1} + b_k), Q = W_L h_{L−1} + b_L. With δ_L = ∂L/∂Q,
+    which is nonzero only in column a_i, where it is w_i ℓ'(Q_φ(s_i, a_i) − y_i) / N:
+        ∂L/∂W_k = δ_kᵀ h_{k−1},   ∂L/∂b_k = Σ_i δ_k,i,   δ_{k−1} = δ_k W_k ⊙ [h_{k−1} > 0].
+    The same numbers as autograd (tests/test_dqn_math.py), in ~2/3 of the time: at batch 64
+    autograd's graph bookkeeping costs about as much as the matrix products themselves.
+    """
+    with torch.no_grad():
+        h = [obs.float()]  # h_0 .. h_{L−1}, then Q
+        for k, layer in enumerate(layers):
+            z = torch.addmm(layer.bias, h[-1], layer.weight.t())
+            h.append(z.relu_() if k < len(layers) - 1 else z)
+        q = h.pop()  # (B, A)
+        q_sa = q.gather(1, act).squeeze(1)  # (B,)
+        loss = dqn_loss(q_sa, y, weights, kind)
+        td = q_sa - y
+        dl = td.clamp(-1.0, 1.0) if kind == "huber" else 2.0 * td  # ℓ'(δ): Huber's is clipped
+        if weights is not None:
+            dl = dl * weights
+        delta = torch.zeros_like(q).scatter_(1, act, (dl / len(td)).unsqueeze(1))  # (B, A)
+        grads: list[torch.Tensor] = []
+        for k in range(len(layers) - 1, -1, -1):
+            grads[:0] = [delta.t().mm(h[k]), delta.sum(0)]
+            if k > 0:  # relu' = [h > 0]
+                delta = delta.mm(layers[k].weight).masked_fill_(h[k] <= 0, 0.0)
+    return loss, q_sa, grads
 
 
 def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
@@ -154,6 +192,9 @@ class QNetwork(nn.Module):
             self.advantage = mlp([feature_dim, hidden, n_actions])
         else:
             self.head = mlp([feature_dim, hidden, n_actions])
+        # Linear, ReLU, ..., Linear: `update` backpropagates it by hand, collection runs it in NumPy
+        self.relu_mlp = None if dueling or scale != 1.0 else relu_mlp_layers(
+            [*(features if isinstance(features, nn.Sequential) else [features]), *self.head])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.features(obs.float() * self.scale if self.scale != 1.0 else obs.float())
@@ -161,6 +202,15 @@ class QNetwork(nn.Module):
             return self.head(x)
         adv = self.advantage(x)  # the mean keeps V and A identifiable (Wang et al. eq. 9)
         return self.value(x) + adv - adv.mean(dim=1, keepdim=True)
+
+
+def relu_mlp_layers(modules: list[nn.Module]) -> list[nn.Linear] | None:
+    """The Linear layers if `modules` (Identity skipped) are Linear, ReLU, ..., Linear; else None."""
+    seq = [m for m in modules if not isinstance(m, nn.Identity)]
+    linears = seq[0::2]
+    ok = (len(seq) % 2 == 1 and all(isinstance(m, nn.ReLU) for m in seq[1::2])
+          and all(isinstance(m, nn.Linear) and m.bias is not None for m in linears))
+    return linears if ok else None  # type: ignore[return-value]
 
 
 def build_q_network(cfg: Config, obs_shape: tuple[int, ...], n_actions: int) -> QNetwork:
@@ -208,6 +258,8 @@ class Config:
     """Discount factor γ."""
     lr: float = 2.5e-4
     """Learning rate α (2015: 0.00025)."""
+    lr_end: float | None = None
+    """Anneal α linearly from lr to this over total_steps (the zoo's `lin_` schedules); null: constant."""
     optimizer: Literal["adam", "rmsprop"] = "adam"
     """adam (the zoo's presets) or rmsprop (the papers; 2015: momentum-free, ε=0.01, ρ=0.95)."""
     batch_size: int = 32
@@ -296,6 +348,8 @@ class Config:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}; try --lr 1e-4")
+        if self.lr_end is not None and not 0.0 <= self.lr_end <= self.lr:
+            raise ConfigError(f"lr_end must be in [0, lr] = [0, {self.lr}], got {self.lr_end}")
         if self.max_grad_norm is not None and self.max_grad_norm <= 0:
             raise ConfigError("max_grad_norm must be > 0; pass null to switch clipping off")
         if not self.hidden_sizes:
@@ -341,6 +395,30 @@ def _spaces(envs: gym.vector.VectorEnv, env_id: str) -> tuple[tuple[int, ...], i
 def greedy_actions(q_net: nn.Module, obs: np.ndarray, device: torch.device) -> np.ndarray:
     with torch.no_grad():
         return q_net(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
+
+
+def acting_policy(q_net: QNetwork, device: torch.device) -> Callable[[np.ndarray], np.ndarray]:
+    """argmax_a Q_φ(s, a) for collection, one env step at a time.
+
+    A plain MLP on the CPU runs in NumPy on views of φ's own storage (the optimiser updates φ in
+    place, so the views always hold the current φ): ~10 µs per step against ~45 µs through
+    torch's dispatcher for the same 3 matrix products. Other networks go through torch.
+    """
+    layers = q_net.relu_mlp
+    if device.type != "cpu" or layers is None:
+        return lambda obs: greedy_actions(q_net, obs, device)
+    # (W_kᵀ, b_k) as views: no copy, and always the current φ
+    ops = [(m.weight.detach().numpy().T, m.bias.detach().numpy()) for m in layers]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)  # (N, obs_dim)
+        for k, (w_t, b) in enumerate(ops):
+            x = x @ w_t + b
+            if k < len(ops) - 1:
+                x = np.maximum(x, 0.0)
+        return x.argmax(axis=1)
+
+    return act
 
 
 def game_scores(infos: dict[str, Any]) -> list[float]:
@@ -425,6 +503,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
     elif state is not None:
         memory.break_episodes()
 
+    act_greedy = acting_policy(q_net, device)
     progress = run.progress(cfg.total_steps, "dqn")
     recent: list[tuple[float, int]] = []
     scores: list[float] = []
@@ -441,7 +520,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
             explore = rng.random(cfg.num_envs) < eps
             act = (rng.integers(n_actions, size=cfg.num_envs) if explore.all()
                    else np.where(explore, rng.integers(n_actions, size=cfg.num_envs),
-                                 greedy_actions(q_net, obs, device)))
+                                 act_greedy(obs)))
         obs, infos = collect(envs, memory, sampler, obs, act)
         prev, step = step, step + cfg.num_envs
         recent += finished_episodes(infos)
@@ -451,6 +530,9 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
         if step > learn_from and rounds > 0:
             if isinstance(sampler, PrioritizedSampler):
                 sampler.beta = linear_schedule(cfg.per_beta_start, 1.0, cfg.total_steps, step)
+            if cfg.lr_end is not None:  # set before each round, as SB3 does for its schedules
+                optimizer.param_groups[0]["lr"] = linear_schedule(cfg.lr, cfg.lr_end,
+                                                                  cfg.total_steps, step)
             metrics = _train_round(q_net, target_net, optimizer, sampler, cfg,
                                    rounds * cfg.gradient_steps, updates)
             updates += rounds * cfg.gradient_steps
