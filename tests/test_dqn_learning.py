@@ -87,14 +87,15 @@ def test_same_seed_same_network_and_resume_continues(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_cartpole_reaches_500_within_50k_steps(tmp_path, seed):
-    """The zoo preset (configs/dqn/CartPole-v1.yaml); eval every 5k steps, 10 greedy episodes."""
+    """The preset (configs/dqn/CartPole-v1.yaml: the zoo's values + Double DQN); eval every 5k
+    steps, 10 greedy episodes; best.pt keeps the policy of the best of them."""
     result = tdrl.train("dqn", env="CartPole-v1", seed=seed, run_dir=tmp_path / "cp",
                         progress=False, verbose=False)
-    import csv
-
-    rows = list(csv.DictReader((result.run_dir / "metrics.csv").open()))
-    best = max(float(r["eval/return_mean"]) for r in rows if r.get("eval/return_mean"))
-    assert best == 500.0
+    assert result.config.double and result.summary["steps"] == 50_000
+    assert result.summary["best_eval_return_mean"] == 500.0
+    best = tdrl.evaluate(result.run_dir, episodes=10,
+                         checkpoint_file=result.run_dir / "checkpoints" / "best.pt")
+    assert best["return_mean"] == 500.0
 
 
 def test_resume_without_saved_buffer_refills_before_updating(tmp_path):
@@ -103,3 +104,18 @@ def test_resume_without_saved_buffer_refills_before_updating(tmp_path):
     resumed = tdrl.train(resume=run.run_dir, progress=False, verbose=False, total_steps=1_000)
     # steps 601..900 refill D (learning_starts = 300), then 100 updates
     assert resumed.summary["updates"] == 300 + 100
+
+
+def test_best_evaluation_is_kept_as_best_pt(tmp_path):
+    import csv
+
+    run = _train(tmp_path, "best", total_steps=1_500, eval_every=500, eval_episodes=2)
+    rows = list(csv.DictReader((run.run_dir / "metrics.csv").open()))
+    evals = [(int(r["step"]), float(r["eval/return_mean"])) for r in rows if r.get("eval/return_mean")]
+    best_step, best = max(evals, key=lambda e: (e[1], -e[0]))  # the first of equal bests
+    assert run.summary["best_eval_return_mean"] == best
+    assert run.summary["best_eval_step"] == best_step
+    best_pt = run.run_dir / "checkpoints" / "best.pt"
+    ev = tdrl.evaluate(run.run_dir, episodes=2, checkpoint_file=best_pt)
+    assert ev["return_mean"] == best  # the same greedy episodes (same seeds) as that evaluation
+    assert tdrl.evaluate(run.run_dir, episodes=2)["return_mean"] == evals[-1][1]  # latest = last

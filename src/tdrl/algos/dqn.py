@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -26,8 +27,9 @@ import torch.nn.functional as F
 from torch import nn
 from torch.optim.adam import adam as functional_adam
 
+from tdrl import checkpoint
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
-from tdrl.config import check_run_settings, from_dict
+from tdrl.config import check_run_settings, from_dict, to_dict
 from tdrl.envs import make_env
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
 from tdrl.errors import ConfigError, UserError
@@ -316,6 +318,9 @@ class Config:
     """Atari training: rewards clipped to their sign (evaluation reports the real score)."""
     eval_every: int = 0
     """Greedy evaluation every this many env steps (0: only at the end)."""
+    save_best: bool = True
+    """Keep checkpoints/best.pt: the policy of the best evaluation so far (SB3's EvalCallback
+    best_model); `tdrl eval RUN --checkpoint RUN/checkpoints/best.pt` evaluates it."""
     save_buffer: bool = True
     """Put the replay buffer into checkpoints (exact resume; large for Atari)."""
     device: str = "cpu"
@@ -552,6 +557,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
         if cfg.eval_every and step - last_eval >= cfg.eval_every:
             last_eval = step
             summary = _evaluate(cfg, run, q_net, device, step)
+            _keep_best(cfg, run, q_net, step, summary, obs_shape, n_actions)
         progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
         if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every:
             last_ckpt = step
@@ -565,7 +571,9 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
                                      rng, obs_shape, n_actions))
     if cfg.eval_episodes and (not cfg.eval_every or last_eval != step):
         summary = _evaluate(cfg, run, q_net, device, step)
-    return {"steps": step, "updates": updates, "sps": sps, "cpu_sps": cpu_sps, **summary}
+        _keep_best(cfg, run, q_net, step, summary, obs_shape, n_actions)
+    return {"steps": step, "updates": updates, "sps": sps, "cpu_sps": cpu_sps, **summary,
+            **_best_summary(run)}
 
 
 def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
@@ -635,6 +643,29 @@ def _evaluate(cfg: Config, run: Run, q_net: nn.Module, device: torch.device,
     run.log(step, {"eval/return_mean": result["return_mean"],
                    "eval/return_std": result["return_std"]})
     return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}
+
+
+def _best_path(run: Run) -> Path:
+    return run.checkpoint_dir / "best.pt"  # not step_*.pt: never pruned, never resumed from
+
+
+def _best_summary(run: Run) -> dict[str, Any]:
+    if not _best_path(run).exists():
+        return {}
+    best = checkpoint.load(_best_path(run))
+    return {"best_eval_return_mean": best["state"]["eval_return_mean"], "best_eval_step": best["step"]}
+
+
+def _keep_best(cfg: Config, run: Run, q_net: nn.Module, step: int, summary: dict[str, Any],
+               obs_shape: tuple[int, ...], n_actions: int) -> None:
+    """Write best.pt when this evaluation beats the best one so far (kept in best.pt itself)."""
+    if not cfg.save_best or "eval_return_mean" not in summary:
+        return
+    previous = _best_summary(run).get("best_eval_return_mean", -float("inf"))
+    if summary["eval_return_mean"] > previous:
+        state = {"q_net": q_net.state_dict(), "obs_shape": list(obs_shape), "n_actions": n_actions,
+                 "eval_return_mean": summary["eval_return_mean"]}
+        checkpoint.save(_best_path(run), "dqn", step, state, to_dict(cfg))
 
 
 def _state(cfg: Config, q_net: nn.Module, target_net: nn.Module,
