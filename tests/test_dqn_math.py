@@ -121,11 +121,13 @@ def test_config_rejects_bad_values(bad):
         Config(**bad)
 
 
-def test_round_with_shared_targets_equals_one_update_at_a_time():
+@pytest.mark.parametrize("double", [False, True])
+def test_round_with_shared_targets_equals_one_update_at_a_time(double):
     """_train_round's batched y (one φ⁻ forward per copy interval) changes nothing."""
     from tdrl.algos.dqn import _optimizer, _train_round
 
-    cfg = Config(hidden_sizes=(16,), batch_size=8, target_update_interval=3, lr=1e-2)
+    cfg = Config(hidden_sizes=(16,), batch_size=8, target_update_interval=3, lr=1e-2,
+                 double=double)
     results = []
     for share in (True, False):
         torch.manual_seed(0)

@@ -586,16 +586,19 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
         chunks = list(zip(*(t.split(cfg.batch_size) for t in (*big.batch, big.discount, big.idx)),
                           strict=True))
     metrics: dict[str, torch.Tensor] = {}
-    y_seg: list[torch.Tensor] = []
+    segment: list[torch.Tensor] = []
     for i in range(n_updates):
         y = None
         if uniform:
             *fields, discount, idx = chunks[i]
             sample = Sample(type(big.batch)(*fields), discount, None, idx)
-            if not cfg.double:  # φ⁻ is fixed until the next copy: one forward for all its batches
-                if not y_seg:
-                    y_seg = _segment_targets(target_net, big, i, n_updates, updates, cfg)
-                y = y_seg.pop(0)
+            if not segment:  # φ⁻ is fixed until the next copy: one forward for all its batches
+                segment = _segment_targets(target_net, big, i, n_updates, updates, cfg)
+            y = segment.pop(0)
+            if cfg.double:  # φ changes every update: its argmax is taken per minibatch
+                with torch.no_grad():
+                    y = td_target(sample.batch.rew, sample.batch.terminated, discount, y,
+                                  q_net(sample.batch.next_obs))
         else:
             sample = sampler.sample(cfg.batch_size, cfg.gamma, cfg.n_step)
         metrics = update(q_net, target_net, optimizer, sample, cfg, y)
@@ -613,14 +616,17 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
 
 def _segment_targets(target_net: nn.Module, big: Sample, start: int, n_updates: int,
                      updates: int, cfg: Config) -> list[torch.Tensor]:
-    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there)."""
+    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there);
+    for Double DQN Q_φ⁻(s', ·) instead, which y needs with φ's argmax of that update."""
     to_copy = cfg.target_update_interval - (updates + start) % cfg.target_update_interval
     end = min(n_updates, start + to_copy)
     lo, hi = start * cfg.batch_size, end * cfg.batch_size
     b = big.batch
     with torch.no_grad():
-        y = td_target(b.rew[lo:hi], b.terminated[lo:hi], big.discount[lo:hi],
-                      target_net(b.next_obs[lo:hi]))
+        next_q_target = target_net(b.next_obs[lo:hi])  # (segment B, A)
+        if cfg.double:
+            return list(next_q_target.split(cfg.batch_size))
+        y = td_target(b.rew[lo:hi], b.terminated[lo:hi], big.discount[lo:hi], next_q_target)
     return list(y.split(cfg.batch_size))
 
 
