@@ -614,12 +614,18 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
     return metrics
 
 
+_TARGET_ROWS = 1024
+
+
 def _segment_targets(target_net: nn.Module, big: Sample, start: int, n_updates: int,
                      updates: int, cfg: Config) -> list[torch.Tensor]:
-    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there);
+    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there)
+    or _TARGET_ROWS rows;
     for Double DQN Q_φ⁻(s', ·) instead, which y needs with φ's argmax of that update."""
     to_copy = cfg.target_update_interval - (updates + start) % cfg.target_update_interval
-    end = min(n_updates, start + to_copy)
+    # at most ~1k rows per forward: their activations (1k × 256 floats = 1 MB) stay in cache, and
+    # measured ~15% less time per update than one forward over all 8,192 rows of a round
+    end = min(n_updates, start + to_copy, start + max(1, _TARGET_ROWS // cfg.batch_size))
     lo, hi = start * cfg.batch_size, end * cfg.batch_size
     b = big.batch
     with torch.no_grad():
