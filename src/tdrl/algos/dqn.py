@@ -15,7 +15,9 @@ Termination stops bootstrapping; truncation (time limit) bootstraps from the tru
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -23,9 +25,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.optim.adam import adam as functional_adam
 
+from tdrl import checkpoint
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
-from tdrl.config import check_run_settings, from_dict
+from tdrl.config import check_run_settings, from_dict, to_dict
 from tdrl.envs import make_env
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
 from tdrl.errors import ConfigError, UserError
@@ -52,14 +56,18 @@ def td_target(rew: torch.Tensor, terminated: torch.Tensor, discount: torch.Tenso
     return rew + discount * (1.0 - terminated) * next_v
 
 
-def dqn_loss(q_sa: torch.Tensor, y: torch.Tensor, weights: torch.Tensor,
+def dqn_loss(q_sa: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None,
              kind: str) -> torch.Tensor:
-    """(1/N) Σ w_i ℓ(Q_φ(s_i, a_i) − y_i); ℓ = square (lecture) or Huber (2015's error clipping)."""
+    """(1/N) Σ w_i ℓ(Q_φ(s_i, a_i) − y_i); ℓ = square (lecture) or Huber (2015's error clipping).
+
+    `weights` None means w_i = 1 (uniform replay): the same mean without a multiply by ones.
+    """
+    reduction = "mean" if weights is None else "none"
     if kind == "mse":
-        per_sample = (q_sa - y).square()
+        per_sample = F.mse_loss(q_sa, y, reduction=reduction)
     else:  # Huber with δ = 1: quadratic in |δ| ≤ 1, linear beyond, i.e. the gradient is clipped
-        per_sample = F.smooth_l1_loss(q_sa, y, reduction="none", beta=1.0)
-    return (weights * per_sample).mean()
+        per_sample = F.smooth_l1_loss(q_sa, y, reduction=reduction, beta=1.0)
+    return per_sample if weights is None else (weights * per_sample).mean()
 
 
 def targets(q_net: nn.Module, target_net: nn.Module, sample: Sample, double: bool
@@ -82,15 +90,88 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
     b = sample.batch
     if y is None:
         y = targets(q_net, target_net, sample, cfg.double)
-    q_sa = q_net(b.obs).gather(1, b.act.long().view(-1, 1)).squeeze(1)  # Q_φ(s_i, a_i), (B,)
-    loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    grad_norm = (torch.nn.utils.clip_grad_norm_(q_net.parameters(), cfg.max_grad_norm, foreach=True)
-                 if cfg.max_grad_norm is not None else torch.zeros(()))
+    act = b.act.long().view(-1, 1)  # (B, 1)
+    params = optimizer.param_groups[0]["params"]
+    layers = getattr(q_net, "relu_mlp", None)
+    if layers is not None and len(params) == 2 * len(layers) and params[0] is layers[0].weight:
+        loss, q_sa, grads = mlp_loss_and_grads(layers, b.obs, act, y, sample.weights, cfg.loss)
+    else:
+        q_sa = q_net(b.obs).gather(1, act).squeeze(1)  # Q_φ(s_i, a_i), (B,)
+        loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
+        grads = list(torch.autograd.grad(loss, params))  # ∇_φ L; φ⁻ and s take no part
+    grad_norm = (clip_grad_norm(grads, cfg.max_grad_norm) if cfg.max_grad_norm is not None
+                 else torch.zeros(()))
+    apply_gradients(optimizer, params, grads)
+    metrics = {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(),
+               "debug/grad_norm": grad_norm}
+    if sample.weights is not None:  # prioritised replay's new priorities |δ_i|
+        metrics["td_abs"] = (q_sa.detach() - y).abs()
+    return metrics
+
+
+def mlp_loss_and_grads(layers: list[nn.Linear], obs: torch.Tensor, act: torch.Tensor,
+                       y: torch.Tensor, weights: torch.Tensor | None, kind: str
+                       ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    """(L(φ), Q_φ(s_i, a_i), ∇_φ L) for a ReLU MLP Q-network, backpropagation written out.
+
+    Forward h_0 = s, h_k = relu(W_k h_{k−1} + b_k), Q = W_L h_{L−1} + b_L. With δ_L = ∂L/∂Q,
+    which is nonzero only in column a_i, where it is w_i ℓ'(Q_φ(s_i, a_i) − y_i) / N:
+        ∂L/∂W_k = δ_kᵀ h_{k−1},   ∂L/∂b_k = Σ_i δ_k,i,   δ_{k−1} = δ_k W_k ⊙ [h_{k−1} > 0].
+    The same numbers as autograd (tests/test_dqn_math.py), in ~2/3 of the time: at batch 64
+    autograd's graph bookkeeping costs about as much as the matrix products themselves.
+    """
+    with torch.no_grad():
+        h = [obs.float()]  # h_0 .. h_{L−1}, then Q
+        for k, layer in enumerate(layers):
+            z = torch.addmm(layer.bias, h[-1], layer.weight.t())
+            h.append(z.relu_() if k < len(layers) - 1 else z)
+        q = h.pop()  # (B, A)
+        q_sa = q.gather(1, act).squeeze(1)  # (B,)
+        loss = dqn_loss(q_sa, y, weights, kind)
+        td = q_sa - y
+        dl = td.clamp(-1.0, 1.0) if kind == "huber" else 2.0 * td  # ℓ'(δ): Huber's is clipped
+        if weights is not None:
+            dl = dl * weights
+        delta = torch.zeros_like(q).scatter_(1, act, (dl / len(td)).unsqueeze(1))  # (B, A)
+        grads: list[torch.Tensor] = []
+        for k in range(len(layers) - 1, -1, -1):
+            grads[:0] = [delta.t().mm(h[k]), delta.sum(0)]
+            if k > 0:  # relu' = [h > 0]
+                delta = delta.mm(layers[k].weight).masked_fill_(h[k] <= 0, 0.0)
+    return loss, q_sa, grads
+
+
+def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Scale g so that ‖g‖₂ ≤ max_norm (torch's clip_grad_norm_ without its per-call grouping)."""
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp_(max=1.0))
+    return total
+
+
+def apply_gradients(optimizer: torch.optim.Optimizer, params: list[torch.Tensor],
+                    grads: list[torch.Tensor]) -> None:
+    """optimizer.step() with the gradients `grads`.
+
+    A fused Adam with initialised state runs torch's functional Adam on that state directly:
+    the same update, without step()'s per-call hooks, profiler range and state lookups, which
+    cost as much as the fused kernel itself on a 256×256 MLP.
+    """
+    group, state = optimizer.param_groups[0], optimizer.state
+    plain_adam = (isinstance(optimizer, torch.optim.Adam) and group["fused"] and not group["amsgrad"]
+                  and not group.get("decoupled_weight_decay", False))
+    if plain_adam and len(state) == len(params):  # state exists after the first step()
+        moments = [state[p] for p in params]
+        functional_adam(
+            params, grads, [m["exp_avg"] for m in moments], [m["exp_avg_sq"] for m in moments],
+            [], [m["step"] for m in moments], fused=True, amsgrad=False,
+            beta1=group["betas"][0], beta2=group["betas"][1], lr=group["lr"],
+            weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
+        return
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g
     optimizer.step()
-    return {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(),
-            "debug/grad_norm": grad_norm, "td_abs": (q_sa.detach() - y).abs()}
+    for p in params:
+        p.grad = None
 
 
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
@@ -113,6 +194,9 @@ class QNetwork(nn.Module):
             self.advantage = mlp([feature_dim, hidden, n_actions])
         else:
             self.head = mlp([feature_dim, hidden, n_actions])
+        # Linear, ReLU, ..., Linear: `update` backpropagates it by hand, collection runs it in NumPy
+        self.relu_mlp = None if dueling or scale != 1.0 else relu_mlp_layers(
+            [*(features if isinstance(features, nn.Sequential) else [features]), *self.head])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.features(obs.float() * self.scale if self.scale != 1.0 else obs.float())
@@ -120,6 +204,15 @@ class QNetwork(nn.Module):
             return self.head(x)
         adv = self.advantage(x)  # the mean keeps V and A identifiable (Wang et al. eq. 9)
         return self.value(x) + adv - adv.mean(dim=1, keepdim=True)
+
+
+def relu_mlp_layers(modules: list[nn.Module]) -> list[nn.Linear] | None:
+    """The Linear layers if `modules` (Identity skipped) are Linear, ReLU, ..., Linear; else None."""
+    seq = [m for m in modules if not isinstance(m, nn.Identity)]
+    linears = seq[0::2]
+    ok = (len(seq) % 2 == 1 and all(isinstance(m, nn.ReLU) for m in seq[1::2])
+          and all(isinstance(m, nn.Linear) and m.bias is not None for m in linears))
+    return linears if ok else None  # type: ignore[return-value]
 
 
 def build_q_network(cfg: Config, obs_shape: tuple[int, ...], n_actions: int) -> QNetwork:
@@ -167,6 +260,8 @@ class Config:
     """Discount factor γ."""
     lr: float = 2.5e-4
     """Learning rate α (2015: 0.00025)."""
+    lr_end: float | None = None
+    """Anneal α linearly from lr to this over total_steps (the zoo's `lin_` schedules); null: constant."""
     optimizer: Literal["adam", "rmsprop"] = "adam"
     """adam (the zoo's presets) or rmsprop (the papers; 2015: momentum-free, ε=0.01, ρ=0.95)."""
     batch_size: int = 32
@@ -223,6 +318,9 @@ class Config:
     """Atari training: rewards clipped to their sign (evaluation reports the real score)."""
     eval_every: int = 0
     """Greedy evaluation every this many env steps (0: only at the end)."""
+    save_best: bool = True
+    """Keep checkpoints/best.pt: the policy of the best evaluation so far (SB3's EvalCallback
+    best_model); `tdrl eval RUN --checkpoint RUN/checkpoints/best.pt` evaluates it."""
     save_buffer: bool = True
     """Put the replay buffer into checkpoints (exact resume; large for Atari)."""
     device: str = "cpu"
@@ -255,6 +353,8 @@ class Config:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}; try --lr 1e-4")
+        if self.lr_end is not None and not 0.0 <= self.lr_end <= self.lr:
+            raise ConfigError(f"lr_end must be in [0, lr] = [0, {self.lr}], got {self.lr_end}")
         if self.max_grad_norm is not None and self.max_grad_norm <= 0:
             raise ConfigError("max_grad_norm must be > 0; pass null to switch clipping off")
         if not self.hidden_sizes:
@@ -300,6 +400,30 @@ def _spaces(envs: gym.vector.VectorEnv, env_id: str) -> tuple[tuple[int, ...], i
 def greedy_actions(q_net: nn.Module, obs: np.ndarray, device: torch.device) -> np.ndarray:
     with torch.no_grad():
         return q_net(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
+
+
+def acting_policy(q_net: QNetwork, device: torch.device) -> Callable[[np.ndarray], np.ndarray]:
+    """argmax_a Q_φ(s, a) for collection, one env step at a time.
+
+    A plain MLP on the CPU runs in NumPy on views of φ's own storage (the optimiser updates φ in
+    place, so the views always hold the current φ): ~10 µs per step against ~45 µs through
+    torch's dispatcher for the same 3 matrix products. Other networks go through torch.
+    """
+    layers = q_net.relu_mlp
+    if device.type != "cpu" or layers is None:
+        return lambda obs: greedy_actions(q_net, obs, device)
+    # (W_kᵀ, b_k) as views: no copy, and always the current φ
+    ops = [(m.weight.detach().numpy().T, m.bias.detach().numpy()) for m in layers]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)  # (N, obs_dim)
+        for k, (w_t, b) in enumerate(ops):
+            x = x @ w_t + b
+            if k < len(ops) - 1:
+                x = np.maximum(x, 0.0)
+        return x.argmax(axis=1)
+
+    return act
 
 
 def game_scores(infos: dict[str, Any]) -> list[float]:
@@ -384,6 +508,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
     elif state is not None:
         memory.break_episodes()
 
+    act_greedy = acting_policy(q_net, device)
     progress = run.progress(cfg.total_steps, "dqn")
     recent: list[tuple[float, int]] = []
     scores: list[float] = []
@@ -400,7 +525,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
             explore = rng.random(cfg.num_envs) < eps
             act = (rng.integers(n_actions, size=cfg.num_envs) if explore.all()
                    else np.where(explore, rng.integers(n_actions, size=cfg.num_envs),
-                                 greedy_actions(q_net, obs, device)))
+                                 act_greedy(obs)))
         obs, infos = collect(envs, memory, sampler, obs, act)
         prev, step = step, step + cfg.num_envs
         recent += finished_episodes(infos)
@@ -410,6 +535,9 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
         if step > learn_from and rounds > 0:
             if isinstance(sampler, PrioritizedSampler):
                 sampler.beta = linear_schedule(cfg.per_beta_start, 1.0, cfg.total_steps, step)
+            if cfg.lr_end is not None:  # set before each round, as SB3 does for its schedules
+                optimizer.param_groups[0]["lr"] = linear_schedule(cfg.lr, cfg.lr_end,
+                                                                  cfg.total_steps, step)
             metrics = _train_round(q_net, target_net, optimizer, sampler, cfg,
                                    rounds * cfg.gradient_steps, updates)
             updates += rounds * cfg.gradient_steps
@@ -429,6 +557,7 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
         if cfg.eval_every and step - last_eval >= cfg.eval_every:
             last_eval = step
             summary = _evaluate(cfg, run, q_net, device, step)
+            _keep_best(cfg, run, q_net, step, summary, obs_shape, n_actions)
         progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
         if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every:
             last_ckpt = step
@@ -442,7 +571,9 @@ def _train(cfg: Config, run: Run) -> dict[str, Any]:
                                      rng, obs_shape, n_actions))
     if cfg.eval_episodes and (not cfg.eval_every or last_eval != step):
         summary = _evaluate(cfg, run, q_net, device, step)
-    return {"steps": step, "updates": updates, "sps": sps, "cpu_sps": cpu_sps, **summary}
+        _keep_best(cfg, run, q_net, step, summary, obs_shape, n_actions)
+    return {"steps": step, "updates": updates, "sps": sps, "cpu_sps": cpu_sps, **summary,
+            **_best_summary(run)}
 
 
 def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
@@ -452,24 +583,27 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
     uniform = isinstance(sampler, UniformSampler)
     if uniform:  # D does not change during a round: draw all minibatches at once (fewer ops)
         big = sampler.sample(n_updates * cfg.batch_size, cfg.gamma, cfg.n_step)
-        chunks = list(zip(*(t.split(cfg.batch_size) for t in (*big.batch, big.discount,
-                                                                big.weights, big.idx)),
+        chunks = list(zip(*(t.split(cfg.batch_size) for t in (*big.batch, big.discount, big.idx)),
                           strict=True))
     metrics: dict[str, torch.Tensor] = {}
-    y_seg: list[torch.Tensor] = []
+    segment: list[torch.Tensor] = []
     for i in range(n_updates):
         y = None
         if uniform:
-            *fields, discount, weights, idx = chunks[i]
-            sample = Sample(type(big.batch)(*fields), discount, weights, idx)
-            if not cfg.double:  # φ⁻ is fixed until the next copy: one forward for all its batches
-                if not y_seg:
-                    y_seg = _segment_targets(target_net, big, i, n_updates, updates, cfg)
-                y = y_seg.pop(0)
+            *fields, discount, idx = chunks[i]
+            sample = Sample(type(big.batch)(*fields), discount, None, idx)
+            if not segment:  # φ⁻ is fixed until the next copy: one forward for all its batches
+                segment = _segment_targets(target_net, big, i, n_updates, updates, cfg)
+            y = segment.pop(0)
+            if cfg.double:  # φ changes every update: its argmax is taken per minibatch
+                with torch.no_grad():
+                    y = td_target(sample.batch.rew, sample.batch.terminated, discount, y,
+                                  q_net(sample.batch.next_obs))
         else:
             sample = sampler.sample(cfg.batch_size, cfg.gamma, cfg.n_step)
         metrics = update(q_net, target_net, optimizer, sample, cfg, y)
-        sampler.update_priorities(sample.idx, metrics["td_abs"])
+        if "td_abs" in metrics:
+            sampler.update_priorities(sample.idx, metrics["td_abs"])
         if (updates + i + 1) % cfg.target_update_interval == 0:
             if cfg.tau == 1.0:  # φ⁻ ← φ
                 with torch.no_grad():
@@ -480,16 +614,25 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
     return metrics
 
 
+_TARGET_ROWS = 1024
+
+
 def _segment_targets(target_net: nn.Module, big: Sample, start: int, n_updates: int,
                      updates: int, cfg: Config) -> list[torch.Tensor]:
-    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there)."""
+    """y of minibatches start.. up to the next target copy (exact: φ⁻ does not change there)
+    or _TARGET_ROWS rows;
+    for Double DQN Q_φ⁻(s', ·) instead, which y needs with φ's argmax of that update."""
     to_copy = cfg.target_update_interval - (updates + start) % cfg.target_update_interval
-    end = min(n_updates, start + to_copy)
+    # at most ~1k rows per forward: their activations (1k × 256 floats = 1 MB) stay in cache, and
+    # measured ~15% less time per update than one forward over all 8,192 rows of a round
+    end = min(n_updates, start + to_copy, start + max(1, _TARGET_ROWS // cfg.batch_size))
     lo, hi = start * cfg.batch_size, end * cfg.batch_size
     b = big.batch
     with torch.no_grad():
-        y = td_target(b.rew[lo:hi], b.terminated[lo:hi], big.discount[lo:hi],
-                      target_net(b.next_obs[lo:hi]))
+        next_q_target = target_net(b.next_obs[lo:hi])  # (segment B, A)
+        if cfg.double:
+            return list(next_q_target.split(cfg.batch_size))
+        y = td_target(b.rew[lo:hi], b.terminated[lo:hi], big.discount[lo:hi], next_q_target)
     return list(y.split(cfg.batch_size))
 
 
@@ -512,6 +655,29 @@ def _evaluate(cfg: Config, run: Run, q_net: nn.Module, device: torch.device,
     run.log(step, {"eval/return_mean": result["return_mean"],
                    "eval/return_std": result["return_std"]})
     return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}
+
+
+def _best_path(run: Run) -> Path:
+    return run.checkpoint_dir / "best.pt"  # not step_*.pt: never pruned, never resumed from
+
+
+def _best_summary(run: Run) -> dict[str, Any]:
+    if not _best_path(run).exists():
+        return {}
+    best = checkpoint.load(_best_path(run))
+    return {"best_eval_return_mean": best["state"]["eval_return_mean"], "best_eval_step": best["step"]}
+
+
+def _keep_best(cfg: Config, run: Run, q_net: nn.Module, step: int, summary: dict[str, Any],
+               obs_shape: tuple[int, ...], n_actions: int) -> None:
+    """Write best.pt when this evaluation beats the best one so far (kept in best.pt itself)."""
+    if not cfg.save_best or "eval_return_mean" not in summary:
+        return
+    previous = _best_summary(run).get("best_eval_return_mean", -float("inf"))
+    if summary["eval_return_mean"] > previous:
+        state = {"q_net": q_net.state_dict(), "obs_shape": list(obs_shape), "n_actions": n_actions,
+                 "eval_return_mean": summary["eval_return_mean"]}
+        checkpoint.save(_best_path(run), "dqn", step, state, to_dict(cfg))
 
 
 def _state(cfg: Config, q_net: nn.Module, target_net: nn.Module,
