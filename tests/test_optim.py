@@ -40,3 +40,18 @@ def test_descend_touches_only_its_optimisers_parameters() -> None:
         descend(opt, second(first(torch.randn(8, 3))).sum())
     assert all(torch.equal(a, b) for a, b in zip(before, second.parameters(), strict=True))
     assert all(p.grad is None for p in second.parameters())
+
+
+def test_clip_grad_norm_matches_torch() -> None:
+    from tdrl.optim import clip_grad_norm
+
+    grads = [torch.randn(4, 3) * 5, torch.randn(3) * 5]
+    ref = [g.clone() for g in grads]
+    params = [torch.zeros_like(g, requires_grad=True) for g in ref]
+    for p, g in zip(params, ref, strict=True):
+        p.grad = g
+    ref_norm = torch.nn.utils.clip_grad_norm_(params, 1.0)
+    norm = clip_grad_norm(grads, 1.0)
+    assert torch.allclose(norm, ref_norm)
+    for g, p in zip(grads, params, strict=True):
+        assert torch.allclose(g, p.grad)

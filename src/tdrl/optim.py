@@ -60,6 +60,14 @@ def apply_gradients(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor])
         p.grad = None
 
 
+def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Scale g in place so that ‖g‖₂ ≤ max_norm; returns ‖g‖₂ before clipping (torch's
+    `clip_grad_norm_` on a list of gradients, without its per-call regrouping)."""
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp_(max=1.0))
+    return total
+
+
 def descend(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
     """One gradient step on `loss` for the optimiser's parameters, and only for them."""
     params = optimizer.param_groups[0]["params"]

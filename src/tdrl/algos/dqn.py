@@ -25,7 +25,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.optim.adam import adam as functional_adam
 
 from tdrl import checkpoint
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
@@ -35,6 +34,7 @@ from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.nets import mlp, polyak_update
+from tdrl.optim import apply_gradients, clip_grad_norm
 from tdrl.replay import FrameReplay, PrioritizedSampler, Sample, UniformSampler, VectorReplay
 from tdrl.run import Run
 from tdrl.utils import resolve_device, rng_state, seed_everything, set_rng_state
@@ -101,7 +101,7 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
         grads = list(torch.autograd.grad(loss, params))  # ∇_φ L; φ⁻ and s take no part
     grad_norm = (clip_grad_norm(grads, cfg.max_grad_norm) if cfg.max_grad_norm is not None
                  else torch.zeros(()))
-    apply_gradients(optimizer, params, grads)
+    apply_gradients(optimizer, grads)
     metrics = {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(),
                "debug/grad_norm": grad_norm}
     if sample.weights is not None:  # prioritised replay's new priorities |δ_i|
@@ -139,39 +139,6 @@ def mlp_loss_and_grads(layers: list[nn.Linear], obs: torch.Tensor, act: torch.Te
             if k > 0:  # relu' = [h > 0]
                 delta = delta.mm(layers[k].weight).masked_fill_(h[k] <= 0, 0.0)
     return loss, q_sa, grads
-
-
-def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
-    """Scale g so that ‖g‖₂ ≤ max_norm (torch's clip_grad_norm_ without its per-call grouping)."""
-    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
-    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp_(max=1.0))
-    return total
-
-
-def apply_gradients(optimizer: torch.optim.Optimizer, params: list[torch.Tensor],
-                    grads: list[torch.Tensor]) -> None:
-    """optimizer.step() with the gradients `grads`.
-
-    A fused Adam with initialised state runs torch's functional Adam on that state directly:
-    the same update, without step()'s per-call hooks, profiler range and state lookups, which
-    cost as much as the fused kernel itself on a 256×256 MLP.
-    """
-    group, state = optimizer.param_groups[0], optimizer.state
-    plain_adam = (isinstance(optimizer, torch.optim.Adam) and group["fused"] and not group["amsgrad"]
-                  and not group.get("decoupled_weight_decay", False))
-    if plain_adam and len(state) == len(params):  # state exists after the first step()
-        moments = [state[p] for p in params]
-        functional_adam(
-            params, grads, [m["exp_avg"] for m in moments], [m["exp_avg_sq"] for m in moments],
-            [], [m["step"] for m in moments], fused=True, amsgrad=False,
-            beta1=group["betas"][0], beta2=group["betas"][1], lr=group["lr"],
-            weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
-        return
-    for p, g in zip(params, grads, strict=True):
-        p.grad = g
-    optimizer.step()
-    for p in params:
-        p.grad = None
 
 
 def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
