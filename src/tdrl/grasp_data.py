@@ -24,7 +24,7 @@ import torch
 
 from tdrl.buffers import uniform_indices
 from tdrl.envs.grasp import geometry as geo
-from tdrl.envs.grasp.expert import DartNoise, GraspExpert
+from tdrl.envs.grasp.expert import DartNoise, GraspExpert, LabelKind
 
 
 class PointObs(NamedTuple):
@@ -85,10 +85,12 @@ class Episode:
 
 def rollout(env: Any, expert: GraspExpert, seed: int, rng: np.random.Generator,
             policy: Callable[[dict[str, np.ndarray]], np.ndarray] | None,
-            dart: DartNoise, label: bool, hindsight: bool) -> Episode:
+            dart: DartNoise, label: bool, hindsight: bool,
+            dagger_label: LabelKind = "expert") -> Episode:
     """Run one episode. ``policy=None``: the expert drives (its label DART-perturbed before
-    execution); else the learner drives and, if ``label``, the expert labels its states (DAgger).
-    Steps left without an expert goal get the hindsight goal when the episode succeeded."""
+    execution); else the learner drives and, if ``label``, the expert labels its states (DAgger)
+    with ``dagger_label`` (`GraspExpert.label_pose`). Steps left without an expert goal get the
+    hindsight goal when the episode succeeded."""
     raw = env.unwrapped
     cfg = raw.config
     obs, _ = env.reset(seed=seed)
@@ -99,8 +101,11 @@ def rollout(env: Any, expert: GraspExpert, seed: int, rng: np.random.Generator,
         a_star = goal = None
         if policy is None or label:
             goal = expert.goal_pose()
-            # the same a*_t as expert.action(), reusing the goal it already chose
-            a_star = geo.delta_to_action(expert.target_pose(goal), cfg.max_translation,
+            # the expert's own a*_t reuses the goal it already chose; a learner's state may get
+            # the goal-directed label instead (the expert's drives stay its own)
+            target = expert.target_pose(goal) if policy is None else expert.label_pose(
+                goal, dagger_label)
+            a_star = geo.delta_to_action(target, cfg.max_translation,
                                          raw.max_rotation).astype(np.float32)
         act = dart.perturb(a_star, rng) if policy is None else np.asarray(policy(obs), np.float32)
         ep.obs.append(obs)

@@ -5,6 +5,7 @@ Mousavian & Fox, CoRL 2021), on `tdrl/PandaGrasp-v0`.
     L_BC        = L_POSE(Δ(μ_θ(s)), Δ(a*))             a* the expert's label (DAgger on learner s)
     L_AUX^π     = L_POSE(ĝ_θ(s), g)                    g the goal grasp relative to the EE
     L_π         = (1 − λ) L_BC + λ (−Q_φ1(s, μ_θ(s))) + L_AUX^π
+                  (q_norm: Q_φ1 / mean_batch |Q_φ1|, no gradient through the mean, TD3+BC)
     a'          = clip(μ_θtarg(s') + clip(ε, −c, c), −1, 1)              TD3 target smoothing
     y           = r + γ (1 − d) min_i Q_φi,targ(s', a')                  clipped double-Q
     L_Q         = Σ_i smoothL1(Q_φi(s, a), y) + L_AUX^Q,  L_AUX^Q = L_POSE(ĝ_φ(s, a), g)
@@ -142,6 +143,9 @@ class Config:
     """Offline expert episodes in D_expert (phase 1)."""
     dataset: str | None = None
     """A D_expert file (`expert_dataset.pt` of an earlier run) to load instead of collecting."""
+    init_checkpoint: str | None = None
+    """A ga_ddpg checkpoint whose actor and critic (and their targets) to start from, e.g. a
+    BC run's; optimisers, counters and buffers start fresh. The widths must match."""
     dart_sigma: float = 0.1
     """DART: std of Gaussian noise on executed expert actions (labels stay clean)."""
     dart_push_prob: float = 0.05
@@ -158,6 +162,11 @@ class Config:
     """Probability that the expert (with DART noise) drives an online episode."""
     dagger: bool = True
     """Expert labels (action and goal) on learner-driven states."""
+    dagger_label: Literal["expert", "approach"] = "expert"
+    """Action label on learner-driven states: "expert" what the expert would do there (back to
+    the pre-grasp when off the approach corridor), "approach" the goal-directed label that
+    corrects onto the approach axis at the EE's own depth and never backs off
+    (`expert.approach_target`). Expert-driven steps keep the expert's own label."""
     hindsight: bool = True
     """Goal = final EE pose of a successful episode where no expert goal label exists."""
     use_rl: bool = True
@@ -170,6 +179,10 @@ class Config:
     """Share of every batch drawn from D_online (the rest from D_expert)."""
     lam: float = 0.2
     """λ: weight of −Q against L_BC in the actor loss."""
+    q_norm: bool = False
+    """Divide Q_φ1(s, μ_θ(s)) in the actor loss by its batch mean |Q| (no gradient), as TD3+BC
+    does, so the −Q term has unit scale whatever the rewards; L_BC is in metres (≈ 0.02), so
+    λ then wants to be ≈ 0.005–0.02."""
     gamma: float = 0.95
     """Discount factor γ."""
     rho: float = 0.995
@@ -302,11 +315,14 @@ class GADDPG:
         l_bc = self.bc_loss(act, b)
         l_aux = self.goal_loss(goal_pred, b) if self.cfg.actor_aux else torch.zeros(())
         q_pi = torch.zeros(())
+        q_term = q_pi
         if lam > 0.0:
             # freeze φ so the actor step leaves the critic (and its grads) alone
             self.critic.requires_grad_(False)
             q_pi = self.critic(b.obs, act)[0]
-        loss = actor_objective(l_bc, q_pi, l_aux, lam)
+            # TD3+BC's scale: the gradient of Q / mean|Q| does not grow with Q's magnitude
+            q_term = q_pi / q_pi.detach().abs().mean().clamp_min(1e-3) if self.cfg.q_norm else q_pi
+        loss = actor_objective(l_bc, q_term, l_aux, lam)
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.actor_opt.step()
@@ -350,6 +366,11 @@ class GADDPG:
             getattr(self, k).load_state_dict(state[k])
         self.n_updates = int(state["n_updates"])
 
+    def load_networks(self, state: dict[str, Any]) -> None:
+        """Actor, critic and targets from an agent state; optimisers and counters stay fresh."""
+        for k in ("actor", "critic", "actor_targ", "critic_targ"):
+            getattr(self, k).load_state_dict(state[k])
+
 
 # ---- the loop ----------------------------------------------------------------------------
 
@@ -381,6 +402,13 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     sampler = MixedSampler(d_expert, d_online, cfg.online_fraction)
     counters = {"expert_episodes": 0, "expert_successes": 0, "pretrain_done": 0,
                 "online_episodes": 0, "update_credit": 0.0}
+    if cfg.init_checkpoint is not None and run.resume_state is None:
+        init = checkpoint.load(Path(cfg.init_checkpoint), algo="ga_ddpg")
+        try:
+            agent.load_networks(init["state"]["agent"])
+        except RuntimeError as e:  # shape mismatch: another point_widths / hidden widths
+            raise UserError(f"init_checkpoint '{cfg.init_checkpoint}' has other network widths "
+                            f"than this config; pass the same --point-widths/--actor-hidden") from e
     if run.resume_state is not None:
         s = run.resume_state
         agent.load_state_dict(s["agent"])
@@ -442,7 +470,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
             expert_drives = rng.random() < cfg.expert_drive_prob
             policy = None if expert_drives else agent.policy(cfg.action_noise if cfg.use_rl else 0.0)
             ep = rollout(env, expert, episode_seed(cfg.seed, counters["online_episodes"], 0), rng,
-                         policy, dart, cfg.dagger, cfg.hindsight)
+                         policy, dart, cfg.dagger, cfg.hindsight, cfg.dagger_label)
             d_online.add_episode(ep)
             counters["online_episodes"] += 1
             n_steps = len(ep)
@@ -517,7 +545,7 @@ def export_policy(run_dir: str | Path, out_dir: str | Path,
     payload = checkpoint.load(latest, algo="ga_ddpg")
     agent = {k: v for k, v in payload["state"]["agent"].items() if not k.endswith("_opt")}
     # the dataset path of the training machine means nothing elsewhere
-    config = dict(payload["config"], checkpoint_buffers=False, dataset=None)
+    config = dict(payload["config"], checkpoint_buffers=False, dataset=None, init_checkpoint=None)
     (out_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     for name in ("metrics.csv", "meta.yaml"):
         if (run_dir / name).exists():

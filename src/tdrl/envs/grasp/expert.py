@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -165,6 +165,37 @@ def synthesise_grasps(points: np.ndarray, approaches: np.ndarray, cfg: ExpertCon
     return np.array(grasps).reshape(-1, 4, 4)
 
 
+LabelKind = Literal["expert", "approach"]
+
+
+def in_corridor(goal: np.ndarray, cfg: ExpertConfig) -> bool:
+    """Is the EE on the approach axis behind the grasp, oriented like it? goal = T_ee⁻¹ T_grasp."""
+    ee_in_grasp = geo.invert(goal)  # the EE seen from the grasp frame
+    lateral = float(np.linalg.norm(ee_in_grasp[:2, 3]))
+    along = float(ee_in_grasp[2, 3])
+    return (lateral < cfg.corridor_radius
+            and geo.rotation_angle(goal[:3, :3]) < np.deg2rad(cfg.corridor_angle_deg)
+            and -cfg.standoff - 0.03 < along < 0.01)
+
+
+def approach_target(goal: np.ndarray, cfg: ExpertConfig) -> np.ndarray:
+    """T_ee⁻¹ T_target (4, 4) of a label that never backs away from the grasp.
+
+    In the corridor it is the expert's (the grasp itself). Off it the expert heads back to the
+    pre-grasp, which on a learner's state a little beside the axis means "retreat 3 cm": cloned
+    by DAgger, such labels teach the learner to back off exactly where it is close. Here the
+    target is instead the point of the approach axis at the EE's own depth (clamped between the
+    pre-grasp and the grasp), oriented like the grasp: correct sideways and in rotation, keep
+    the depth gained; from behind the pre-grasp that point *is* the pre-grasp.
+    """
+    if in_corridor(goal, cfg):
+        return goal
+    along = float(geo.invert(goal)[2, 3])  # the EE's depth on the grasp's approach axis
+    on_axis = np.eye(4)
+    on_axis[2, 3] = min(max(along, -cfg.standoff), 0.0)
+    return goal @ on_axis
+
+
 _JOINT_MARGIN = 0.1  # rad
 _STICKY = 1.25  # keep the current grasp unless another is this many times nearer
 
@@ -287,19 +318,27 @@ class GraspExpert:
         return geo.invert(self.env.ee_pose()) @ self.chosen_grasp()
 
     def _in_corridor(self, goal: np.ndarray) -> bool:
-        """Is the EE on the approach axis behind the grasp, oriented like it?"""
-        ee_in_grasp = geo.invert(goal)  # the EE seen from the grasp frame
-        lateral = float(np.linalg.norm(ee_in_grasp[:2, 3]))
-        along = float(ee_in_grasp[2, 3])
-        cfg = self.config
-        return (lateral < cfg.corridor_radius
-                and geo.rotation_angle(goal[:3, :3]) < np.deg2rad(cfg.corridor_angle_deg)
-                and -cfg.standoff - 0.03 < along < 0.01)
+        return in_corridor(goal, self.config)
 
     def target_pose(self, goal: np.ndarray | None = None) -> np.ndarray:
         """T_ee⁻¹ T_target (4, 4): where the expert heads now, the pre-grasp or the grasp."""
         goal = self.goal_pose() if goal is None else goal
         return goal if self._in_corridor(goal) else goal @ self._pre
+
+    def approach_pose(self, goal: np.ndarray | None = None) -> np.ndarray:
+        """T_ee⁻¹ T_target (4, 4) of the goal-directed label (`approach_target`); the expert's
+        own roll-outs keep heading for `target_pose`."""
+        goal = self.goal_pose() if goal is None else goal
+        return approach_target(goal, self.config)
+
+    def label_pose(self, goal: np.ndarray, kind: LabelKind = "expert") -> np.ndarray:
+        """The delta an action label realises: ``"expert"`` `target_pose`, ``"approach"``
+        `approach_pose`."""
+        if kind == "expert":
+            return self.target_pose(goal)
+        if kind == "approach":
+            return self.approach_pose(goal)
+        raise ValueError(f"unknown label kind {kind!r}; use 'expert' or 'approach'")
 
     def action(self) -> np.ndarray:
         """a*_t (6,) float32 in [-1, 1].
