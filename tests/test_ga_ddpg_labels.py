@@ -145,9 +145,11 @@ def test_init_checkpoint_starts_from_its_networks(tmp_path) -> None:
     tdrl.train("ga_ddpg", run_dir=tmp_path / "bc", pretrain_updates=5, online=False,
                use_rl=False, **tiny)
     ckpt = sorted((tmp_path / "bc" / "checkpoints").glob("*.pt"))[-1]
+    # eval_every (a preset's) with eval_episodes 0 evaluates nothing rather than failing
     tdrl.train("ga_ddpg", run_dir=tmp_path / "ft", pretrain_updates=0,
                online=False, init_checkpoint=str(ckpt), dagger_label="approach",
-               dataset=str(tmp_path / "bc" / "expert_dataset.pt"), **tiny)
+               dataset=str(tmp_path / "bc" / "expert_dataset.pt"),
+               **{**tiny, "total_steps": 30, "eval_every": 10})
     after = sorted((tmp_path / "ft" / "checkpoints").glob("*.pt"))[-1]
     a = torch.load(ckpt, weights_only=True)["state"]["agent"]
     c = torch.load(after, weights_only=True)["state"]["agent"]

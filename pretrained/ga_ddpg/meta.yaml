@@ -3,8 +3,9 @@ torch: 2.13.0+cpu
 numpy: 2.4.6
 python: 3.11.7
 platform: Linux-6.18.44-fc-v1782-x86_64-with-glibc2.36
-command: .venv/bin/tdrl train ga_ddpg --env tdrl/PandaGrasp-v0 --dataset /tmp/gad/main_s0/expert_dataset.pt
-  --pretrain-updates 2000 --total-steps 1000 --eval-episodes 0 --checkpoint-every
-  500 --log-every 250 --checkpoint-buffers false --use-rl false --actor-aux false
-  --critic-aux false --run-dir /tmp/gad/bc_dagger_small_s0
-started: '2026-12-14 22:25:04'
+command: /work/wt/gaddpg/src/tdrl/__main__.py train ga_ddpg --env tdrl/PandaGrasp-v0
+  --dataset /tmp/gad2/bc1500/expert_dataset.pt --init-checkpoint /tmp/gad2/bc1500/checkpoints/step_0000003000.pt
+  --pretrain-updates 0 --total-steps 3000 --use-rl false --actor-aux false --critic-aux
+  false --dagger-label approach --eval-episodes 0 --checkpoint-every 1000 --log-every
+  500 --checkpoint-buffers false --quiet --run-dir /tmp/gad2/dagger_appr
+started: '2026-12-14 23:46:42'

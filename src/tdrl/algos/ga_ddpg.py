@@ -460,7 +460,9 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     progress = run.progress(cfg.total_steps)
     next_log = (step // cfg.log_every + 1) * cfg.log_every
     next_ckpt = (step // cfg.checkpoint_every + 1) * cfg.checkpoint_every if cfg.checkpoint_every else 0
-    next_eval = (step // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else 0
+    # no periodic evaluation without episodes to evaluate (eval_every from a preset, --eval-episodes 0)
+    next_eval = ((step // cfg.eval_every + 1) * cfg.eval_every
+                 if cfg.eval_every and cfg.eval_episodes else 0)
     stats: dict[str, list[float]] = {"train/episode_return": [], "train/episode_length": [],
                                      "train/learner_success": [], "train/expert_success": []}
     t0, step0 = time.perf_counter(), step
