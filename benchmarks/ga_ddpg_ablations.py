@@ -47,6 +47,12 @@ def main() -> None:
     p.add_argument("--total-steps", type=int, default=15_000)
     p.add_argument("--eval-episodes", type=int, default=200)
     p.add_argument("--split", default="test", help="held-out split to evaluate on")
+    p.add_argument("--dagger-label", choices=["expert", "approach"], default="approach",
+                   help="DAgger action label on learner states (expert: back to the pre-grasp off "
+                        "the corridor, which collapsed BC + DAgger to 2.5%% in RESULTS)")
+    p.add_argument("--lam", type=float, default=0.02, help="λ of the −Q term (RL variants)")
+    p.add_argument("--q-norm", type=lambda v: v.lower() in ("1", "true", "yes"), default=True,
+                   help="divide Q by its batch mean |Q| in the actor loss (TD3+BC)")
     p.add_argument("--out", type=Path, default=Path("runs/ga_ddpg_ablations"))
     ns = p.parse_args()
     ns.out.mkdir(parents=True, exist_ok=True)
@@ -60,6 +66,7 @@ def main() -> None:
             tdrl.train("ga_ddpg", env="tdrl/PandaGrasp-v0", seed=seed, run_dir=run_dir,
                        pretrain_updates=ns.pretrain_updates, total_steps=ns.total_steps,
                        eval_episodes=0, eval_every=0, checkpoint_buffers=False,
+                       dagger_label=ns.dagger_label, lam=ns.lam, q_norm=ns.q_norm,
                        progress=False, **VARIANTS[name], **extra)
             train_s = time.perf_counter() - t0
             dataset = dataset or run_dir / "expert_dataset.pt"
