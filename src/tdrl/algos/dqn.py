@@ -37,7 +37,7 @@ from tdrl.nets import mlp, polyak_update
 from tdrl.optim import apply_gradients, clip_grad_norm
 from tdrl.replay import FrameReplay, PrioritizedSampler, Sample, UniformSampler, VectorReplay
 from tdrl.run import Run
-from tdrl.utils import resolve_device, rng_state, seed_everything, set_rng_state
+from tdrl.utils import flush_denormals, resolve_device, rng_state, seed_everything, set_rng_state
 
 # ---- the math ----------------------------------------------------------------------------
 
@@ -420,14 +420,8 @@ def collect(envs: gym.vector.VectorEnv, memory: FrameReplay | VectorReplay,
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
-    # Adam's second moments of rarely-active units decay into denormal floats, and CPU arithmetic
-    # on denormals is ~30× slower (measured: fused Adam step 3.6 ms instead of 0.13 ms); values
-    # below 1.2e-38 are far under Adam's ε, so flushing them to zero changes nothing else
-    torch.set_flush_denormal(True)
-    try:
+    with flush_denormals():  # Adam's second moments decay into slow denormal floats
         return _train(cfg, run)
-    finally:
-        torch.set_flush_denormal(False)
 
 
 def _train(cfg: Config, run: Run) -> dict[str, Any]:
