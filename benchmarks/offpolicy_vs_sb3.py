@@ -163,7 +163,6 @@ def main() -> None:
                 profile_updates(algo, env, tuple(args.hidden))
         return
     root = Path(tempfile.mkdtemp(prefix="tdrl-bench-"))
-    rows = []
     header = ("env", "algo", "hidden", "seed", "precision", "tdrl_sps_upd_cpu",
               "sb3_sps_upd_cpu", "ratio_upd_cpu", "tdrl_sps_upd", "sb3_sps_upd", "ratio_upd",
               "tdrl_sps_total", "sb3_sps_total", "ratio_total", "tdrl_eval", "sb3_eval")
@@ -191,7 +190,6 @@ def main() -> None:
                             cells += [f"{mine[k]:.0f}", f"{theirs[k]:.0f}",
                                       f"{mine[k] / theirs[k]:.2f}"]
                         cells += [f"{mine_eval:.0f}", f"{theirs_eval:.0f}"]
-                        rows.append(tuple(cells))
                         print(" | ".join(map(str, cells)), flush=True)
                         if args.csv is not None:
                             new = not args.csv.exists()

@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from tdrl.config import RunSettings, check_run_settings
 from tdrl.envs.vector import finished_episodes, real_next_obs
-from tdrl.errors import UserError
+from tdrl.errors import ConfigError, UserError
 from tdrl.nets import mlp
 from tdrl.optim import fused_adam_step
 
@@ -34,6 +35,24 @@ Pair = tuple[torch.Tensor, torch.Tensor]
 
 
 # ---- policies ----------------------------------------------------------------------------
+
+
+
+class OnPolicySettings(RunSettings, Protocol):
+    """Config fields `check_onpolicy_settings` reads (vpg's and ppo's Configs declare them)."""
+
+    gamma: float
+    gae_lambda: float
+
+
+def check_onpolicy_settings(cfg: OnPolicySettings) -> None:
+    """The checks VPG and PPO share; messages name the flag that fixes them."""
+    check_run_settings(cfg)
+    if cfg.device.startswith("cuda"):
+        raise ConfigError("vpg/ppo run on the CPU (per-step inference on small MLPs); "
+                          "use --device cpu")
+    if not 0.0 <= cfg.gamma <= 1.0 or not 0.0 <= cfg.gae_lambda <= 1.0:
+        raise ConfigError("gamma and gae_lambda must be in [0, 1]; e.g. --gamma 0.99")
 
 
 def inference_forward(net: nn.Module) -> Callable[[Tensor], Tensor]:

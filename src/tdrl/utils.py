@@ -48,8 +48,10 @@ PRECISIONS = ("auto", "fp32", "bf16")
 def cpu_has_fast_bf16() -> bool:
     """True on CPUs whose matrix units multiply bfloat16 natively (Intel AMX: Sapphire Rapids
     and later), where oneDNN runs a float32 product with bfloat16 inputs ~3-4x faster."""
-    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
-    return bool(probe()) and hasattr(torch.backends.mkldnn, "matmul") if probe else False
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private: absent in some torch
+    if probe is None or not hasattr(torch.backends.mkldnn, "matmul"):
+        return False
+    return bool(probe())
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:

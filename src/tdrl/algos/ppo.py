@@ -18,7 +18,6 @@ from typing import Any, Literal
 
 import torch
 
-from tdrl.config import check_run_settings
 from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
@@ -28,6 +27,7 @@ from tdrl.onpolicy import (
     Rollout,
     SpaceInfo,
     adam_step,
+    check_onpolicy_settings,
     deterministic_policy,
     evaluate_and_log,
     gae,
@@ -147,12 +147,7 @@ class Config:
     """Torch intra-op threads."""
 
     def __post_init__(self) -> None:
-        check_run_settings(self)
-        if self.device.startswith("cuda"):
-            raise ConfigError("vpg/ppo run on the CPU (per-step inference on small MLPs); "
-                              "use --device cpu")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
-            raise ConfigError("gamma and gae_lambda must be in [0, 1]; e.g. --gamma 0.99")
+        check_onpolicy_settings(self)
         if min(self.n_steps, self.batch_size, self.n_epochs) < 1:
             raise ConfigError("n_steps, batch_size and n_epochs must be >= 1")
         if self.batch_size > self.n_steps * self.num_envs:

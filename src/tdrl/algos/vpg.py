@@ -23,13 +23,13 @@ from typing import Any, Literal
 
 import torch
 
-from tdrl.config import check_run_settings
 from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.onpolicy import (
     Collector,
     Rollout,
+    check_onpolicy_settings,
     clip_grad_norm,
     deterministic_policy,
     episode_return,
@@ -134,12 +134,7 @@ class Config:
     """Torch intra-op threads."""
 
     def __post_init__(self) -> None:
-        check_run_settings(self)
-        if self.device.startswith("cuda"):
-            raise ConfigError("vpg/ppo run on the CPU (per-step inference on small MLPs); "
-                              "use --device cpu")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
-            raise ConfigError("gamma and gae_lambda must be in [0, 1]; e.g. --gamma 0.99")
+        check_onpolicy_settings(self)
         for name in ("pi_lr", "vf_lr"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
