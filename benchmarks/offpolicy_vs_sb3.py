@@ -110,31 +110,76 @@ def run_sb3(algo: str, env: str, hp: dict[str, Any], seed: int) -> Timing:
         hp["total_steps"] / (t_end - t0), (lambda obs: model.predict(obs, deterministic=True)[0])
 
 
+def product_times(hidden: int, obs_dim: int, repeats: int = 300) -> None:
+    """µs per float32 product (bias + x @ W, batch 256) without and with oneDNN's bf16 mode."""
+    from tdrl.utils import matmul_precision
+
+    g = torch.Generator().manual_seed(0)
+    for k, m in ((hidden, hidden), (obs_dim, hidden)):
+        x, w, bias = (torch.randn(256, k, generator=g), torch.randn(k, m, generator=g),
+                      torch.randn(m, generator=g))
+        cells = []
+        for precision in ("fp32", "bf16"):
+            with matmul_precision(precision):
+                for _ in range(30):
+                    torch.addmm(bias, x, w)
+                t0 = time.process_time()
+                for _ in range(repeats):
+                    torch.addmm(bias, x, w)
+            cells.append(f"{precision} {(time.process_time() - t0) / repeats * 1e6:.0f} µs")
+        print(f"product 256×{k}×{m}: " + ", ".join(cells))
+
+
 def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 50) -> None:
-    """torch.profiler table of `n` tdrl updates on a random batch shaped like `env`'s data."""
+    """ms per tdrl update in each precision, and with `loss.backward(); step()` instead of
+    `tdrl.optim.descend` (interleaved blocks, CPU time), then a torch.profiler table; random
+    batches shaped like `env`'s data."""
     from torch.profiler import ProfilerActivity, profile
 
+    import tdrl.optim
     from tdrl.algos import ddpg, sac, td3
     from tdrl.buffers import Batch
     from tdrl.offpolicy import check_spaces
+    from tdrl.utils import flush_denormals, matmul_precision
 
     mod, cls = {"ddpg": (ddpg, ddpg.DDPG), "td3": (td3, td3.TD3), "sac": (sac, sac.SAC)}[algo]
     e = gym.make(env)
     spaces = check_spaces(e.observation_space, e.action_space, algo, env)
-    agent = cls(mod.Config(actor_hidden=hidden, critic_hidden=hidden), spaces)
     g = torch.Generator().manual_seed(0)
     d, k = spaces.obs_dim, spaces.act_dim
-    b = Batch(torch.randn(256, d, generator=g), torch.rand(256, k, generator=g) * 2 - 1,
-              torch.randn(256, generator=g), torch.randn(256, d, generator=g), torch.zeros(256))
-    for _ in range(10):
-        agent.update(b)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        agent.update(b)
-    print(f"{algo} {env} {hidden}: {(time.perf_counter() - t0) / n * 1e3:.2f} ms/update")
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        for _ in range(n):
-            agent.update(b)
+
+    def batch() -> Batch:
+        return Batch(torch.randn(256, d, generator=g), torch.rand(256, k, generator=g) * 2 - 1,
+                     torch.randn(256, generator=g), torch.randn(256, d, generator=g),
+                     torch.zeros(256))
+
+    def backward_and_step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    variants = {"fp32": ("fp32", tdrl.optim.descend), "bf16": ("bf16", tdrl.optim.descend),
+                "bf16, backward+step": ("bf16", backward_and_step)}
+    agents = {name: cls(mod.Config(actor_hidden=hidden, critic_hidden=hidden), spaces)
+              for name in variants}
+    spent = dict.fromkeys(variants, 0.0)
+    with flush_denormals():
+        for _ in range(4):
+            for name, (precision, step_fn) in variants.items():
+                mod.descend = step_fn  # what the agent's q/pi steps call
+                with matmul_precision(precision):
+                    for _ in range(5):
+                        agents[name].update(batch())
+                    t0 = time.process_time()
+                    for _ in range(n // 4):
+                        agents[name].update(batch())
+                    spent[name] += time.process_time() - t0
+        mod.descend = tdrl.optim.descend
+        print(f"{algo} {env} {hidden}: " + ", ".join(
+            f"{name} {t / (4 * (n // 4)) * 1e3:.2f} ms/update" for name, t in spent.items()))
+        with matmul_precision("bf16"), profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(n):
+                agents["bf16"].update(batch())
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
 
 
@@ -154,11 +199,13 @@ def main() -> None:
                              "against the same SB3 run (SB3 always runs as it ships: fp32)")
     parser.add_argument("--csv", type=Path, default=None, help="append one row per run here")
     parser.add_argument("--profile", action="store_true",
-                        help="only profile tdrl's update (torch.profiler) for each env and algo")
+                        help="only time tdrl's products and updates (fp32, bf16, without descend) and "
+                             "profile them (torch.profiler) for each env and algo")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.profile:
         for env in args.envs:
+            product_times(args.hidden[-1], gym.make(env).observation_space.shape[0])
             for algo in args.algos:
                 profile_updates(algo, env, tuple(args.hidden))
         return

@@ -47,7 +47,7 @@ PRECISIONS = ("auto", "fp32", "bf16")
 
 def cpu_has_fast_bf16() -> bool:
     """True on CPUs whose matrix units multiply bfloat16 natively (Intel AMX: Sapphire Rapids
-    and later), where oneDNN runs a float32 product with bfloat16 inputs ~3-4x faster."""
+    and later), where oneDNN runs a 256x256 float32 product with bfloat16 inputs ~2.5-4x faster."""
     probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private: absent in some torch
     if probe is None or not hasattr(torch.backends.mkldnn, "matmul"):
         return False
