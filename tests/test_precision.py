@@ -78,3 +78,28 @@ def test_sac_learns_in_either_precision(precision: str, tmp_path: Path) -> None:
                         total_steps=1_200, seed=1, precision=precision, **FAST)
     assert result.summary["precision"] == precision
     assert result.summary["eval_return_mean"] > -1.0, result.summary
+
+
+@needs_bf16
+def test_bias_after_the_product_matches_linear_and_baddbmm_in_bf16() -> None:
+    from torch import nn
+
+    from tdrl.nets import batched_linear, linear, mlp
+
+    torch.manual_seed(0)
+    layer = nn.Linear(256, 64)
+    x = torch.randn(32, 256, requires_grad=True)
+    w, b = torch.randn(2, 256, 64, requires_grad=True), torch.randn(2, 1, 64, requires_grad=True)
+    h = torch.randn(2, 32, 256)
+    with matmul_precision("bf16"):
+        ref, ref_b = layer(x), torch.baddbmm(b, h, w)
+        out, out_b = linear(x, layer), batched_linear(h, w, b)
+        g_ref = torch.autograd.grad(ref.square().sum() + ref_b.square().sum(), [x, w, b, layer.bias])
+        g_out = torch.autograd.grad(out.square().sum() + out_b.square().sum(), [x, w, b, layer.bias])
+    # both accumulate the bf16-rounded product in float32, then add the bias: equal to rounding
+    assert torch.allclose(out, ref, atol=1e-5) and torch.allclose(out_b, ref_b, atol=1e-4)
+    for a, c in zip(g_out, g_ref, strict=True):
+        assert torch.allclose(a, c, rtol=1e-4, atol=1e-3)
+    net = mlp([8, 16, 2])
+    assert isinstance(net, nn.Sequential) and list(net.state_dict()) == \
+        ["0.weight", "0.bias", "2.weight", "2.bias"]  # checkpoints keep nn.Sequential's keys

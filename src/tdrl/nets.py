@@ -6,11 +6,50 @@ import itertools
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+_MKLDNN_MATMUL = torch.backends.mkldnn.matmul  # its fp32_precision is "bf16" inside
+# tdrl.utils.matmul_precision("bf16") blocks
+
+
+def bf16_products() -> bool:
+    """Whether float32 matrix products currently run with bfloat16 inputs (oneDNN on CPU)."""
+    return _MKLDNN_MATMUL.fp32_precision == "bf16"
+
+
+def linear(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
+    """`layer(x)`, with the bias added in place after the product where that is faster.
+
+    Under bf16 products, oneDNN's addmm with its fused bias takes ~15 µs longer than mm plus
+    an in-place add at 256×256×256 (61 + 8 vs 76 µs); in float32, MKL's fused bias is the faster.
+    Same values either way (the product is accumulated in float32 before the bias is added).
+    """
+    if x.dim() == 2 and layer.bias is not None and bf16_products():
+        return torch.mm(x, layer.weight.t()).add_(layer.bias)
+    return F.linear(x, layer.weight, layer.bias)
+
+
+def batched_linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """b + h @ w for stacked weights w: (n, fan_in, fan_out), b: (n, 1, fan_out), h: (n, B, fan_in);
+    as bmm + in-place add under bf16 products, for the reason given in `linear`."""
+    if bf16_products():
+        return torch.bmm(h, w).add_(b)
+    return torch.baddbmm(b, h, w)
+
+
+class MLP(nn.Sequential):
+    """nn.Sequential of Linear and activation layers (same parameters and state_dict keys) whose
+    Linear layers run through `linear`."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for module in self:
+            x = linear(x, module) if isinstance(module, nn.Linear) else module(x)
+        return x
 
 
 def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.ReLU,
-        output_activation: type[nn.Module] | None = None) -> nn.Sequential:
+        output_activation: type[nn.Module] | None = None) -> MLP:
     """Linear layers `sizes[0] -> ... -> sizes[-1]` with `activation` between them."""
     layers: list[nn.Module] = []
     for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
@@ -20,7 +59,7 @@ def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.ReLU,
             layers.append(activation())
         elif output_activation is not None:
             layers.append(output_activation())
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -38,7 +38,7 @@ from tdrl.envs import make_env
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
-from tdrl.nets import mlp
+from tdrl.nets import batched_linear, mlp
 from tdrl.run import Run
 from tdrl.utils import (
     PRECISIONS,
@@ -167,7 +167,7 @@ def deterministic_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> 
 class QEnsemble(nn.Module):
     """n independent Q-networks Q_φ1..Q_φn as one module with stacked weights.
 
-    Layer k holds W_k: (n, fan_in, fan_out), so one `baddbmm` evaluates every member on the same
+    Layer k holds W_k: (n, fan_in, fan_out), so one batched product evaluates every member on the same
     (s, a) batch: TD3's and SAC's twin critics cost one call per layer instead of two networks'
     worth of Python and kernel launches, and one optimiser over a handful of tensors updates both
     (their losses are summed; the members share no parameters, so each gets its own gradient).
@@ -197,10 +197,10 @@ class QEnsemble(nn.Module):
         h = x.expand(weights[0].shape[0], *x.shape)  # (n, B, d), a view: no copy
         last = len(weights) - 1
         for k, (w, b) in enumerate(zip(weights, biases, strict=True)):
-            h = torch.baddbmm(b, h, w)  # (n, B, fan_out) = b + h @ W_k
+            h = batched_linear(h, w, b)  # (n, B, fan_out) = b + h @ W_k
             if k < last:
-                # in place is safe (baddbmm's backward does not read its output) and saves an
-                # allocation plus a pass over (n, B, width) memory: ~8 % of a critic fwd+bwd
+                # in place is safe (neither the product's nor the bias add's backward reads its
+                # output) and saves an allocation plus a pass over (n, B, width) memory
                 h = h.relu_()
         return h.squeeze(-1)  # (n, B)
 

@@ -40,11 +40,22 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor])
     if not all(p in state for p in params):
         return False
     moments = [state[p] for p in params]
-    functional_adam(params, grads, [m["exp_avg"] for m in moments],
-                    [m["exp_avg_sq"] for m in moments], [], [m["step"] for m in moments],
-                    fused=True, amsgrad=False, beta1=group["betas"][0], beta2=group["betas"][1],
-                    lr=group["lr"], weight_decay=group["weight_decay"], eps=group["eps"],
-                    maximize=group["maximize"])
+    steps = [m["step"] for m in moments]
+    if len({(p.device, p.dtype) for p in params}) != 1 or isinstance(group["lr"], torch.Tensor):
+        functional_adam(params, grads, [m["exp_avg"] for m in moments],
+                        [m["exp_avg_sq"] for m in moments], [], steps, fused=True, amsgrad=False,
+                        beta1=group["betas"][0], beta2=group["betas"][1], lr=group["lr"],
+                        weight_decay=group["weight_decay"], eps=group["eps"],
+                        maximize=group["maximize"])
+        return True
+    # what functional_adam(fused=True) runs for tensors on one device with one dtype, without
+    # its per-call regrouping by device and dtype (~35 µs of Python, a third of an actor's step)
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(params, grads, [m["exp_avg"] for m in moments],
+                       [m["exp_avg_sq"] for m in moments], [], steps, amsgrad=False,
+                       lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
+                       weight_decay=group["weight_decay"], eps=group["eps"],
+                       maximize=group["maximize"], grad_scale=None, found_inf=None)
     return True
 
 

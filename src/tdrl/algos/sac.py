@@ -28,7 +28,7 @@ from torch import nn
 from tdrl.buffers import Batch
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
-from tdrl.nets import mlp, polyak_update
+from tdrl.nets import linear, mlp, polyak_update
 from tdrl.offpolicy import (
     QEnsemble,
     Spaces,
@@ -95,13 +95,13 @@ class SquashedGaussianActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampled ã_θ(s, ξ) and log π_θ(ã|s): (B, |A|), (B,)."""
-        mu, log_std = self.head(self.trunk(obs)).chunk(2, dim=-1)
+        mu, log_std = linear(self.trunk(obs), self.head).chunk(2, dim=-1)
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         return squashed_gaussian(mu, log_std, torch.randn_like(mu))
 
     def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
         """tanh(μ_θ(s)): the deterministic action used for evaluation."""
-        mu, _ = self.head(self.trunk(obs)).chunk(2, dim=-1)
+        mu, _ = linear(self.trunk(obs), self.head).chunk(2, dim=-1)
         return torch.tanh(mu)
 
 
