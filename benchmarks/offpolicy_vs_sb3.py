@@ -130,12 +130,15 @@ def product_times(hidden: int, obs_dim: int, repeats: int = 300) -> None:
         print(f"product 256×{k}×{m}: " + ", ".join(cells))
 
 
-def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 50) -> None:
-    """ms per tdrl update in each precision, and with `loss.backward(); step()` instead of
-    `tdrl.optim.descend` (interleaved blocks, CPU time), then a torch.profiler table; random
+def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 200,
+                    rounds: int = 10) -> None:
+    """ms per tdrl update in each precision, with `loss.backward(); step()` instead of
+    `tdrl.optim.descend`, and with the bias fused into bf16 products (addmm/baddbmm, as before
+    `tdrl.nets.linear`) (interleaved blocks, CPU time), then a torch.profiler table; random
     batches shaped like `env`'s data."""
     from torch.profiler import ProfilerActivity, profile
 
+    import tdrl.nets
     import tdrl.optim
     from tdrl.algos import ddpg, sac, td3
     from tdrl.buffers import Batch
@@ -158,25 +161,29 @@ def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 50) -
         loss.backward()
         opt.step()
 
-    variants = {"fp32": ("fp32", tdrl.optim.descend), "bf16": ("bf16", tdrl.optim.descend),
-                "bf16, backward+step": ("bf16", backward_and_step)}
+    lean_bias = tdrl.nets.bf16_products  # False: every product through addmm/baddbmm
+    variants = {"fp32": ("fp32", tdrl.optim.descend, lean_bias),
+                "bf16": ("bf16", tdrl.optim.descend, lean_bias),
+                "bf16, backward+step": ("bf16", backward_and_step, lean_bias),
+                "bf16, fused bias": ("bf16", tdrl.optim.descend, lambda: False)}
     agents = {name: cls(mod.Config(actor_hidden=hidden, critic_hidden=hidden), spaces)
               for name in variants}
     spent = dict.fromkeys(variants, 0.0)
     with flush_denormals():
-        for _ in range(4):
-            for name, (precision, step_fn) in variants.items():
+        for _ in range(rounds):
+            for name, (precision, step_fn, bias_after) in variants.items():
                 mod.descend = step_fn  # what the agent's q/pi steps call
+                tdrl.nets.bf16_products = bias_after  # what linear/batched_linear ask
                 with matmul_precision(precision):
                     for _ in range(5):
                         agents[name].update(batch())
                     t0 = time.process_time()
-                    for _ in range(n // 4):
+                    for _ in range(n // rounds):
                         agents[name].update(batch())
                     spent[name] += time.process_time() - t0
-        mod.descend = tdrl.optim.descend
+        mod.descend, tdrl.nets.bf16_products = tdrl.optim.descend, lean_bias
         print(f"{algo} {env} {hidden}: " + ", ".join(
-            f"{name} {t / (4 * (n // 4)) * 1e3:.2f} ms/update" for name, t in spent.items()))
+            f"{name} {t / (rounds * (n // rounds)) * 1e3:.2f} ms/update" for name, t in spent.items()))
         with matmul_precision("bf16"), profile(activities=[ProfilerActivity.CPU]) as prof:
             for _ in range(n):
                 agents["bf16"].update(batch())
