@@ -131,6 +131,23 @@ def test_actor_step_leaves_critic_and_critic_step_leaves_actor() -> None:
     assert agent.critic_targ.encoder is not agent.critic.encoder
 
 
+def test_update_without_critic_is_one_bc_step_and_leaves_the_critic() -> None:
+    # the BC part of pretraining (pretrain_critic_updates): an actor step on every update, even at
+    # policy_delay 2, and the critic and its target untouched
+    agent = gd.GADDPG(_cfg(policy_delay=2), 0.03, math.radians(15))
+    b = _batch()
+    critic_before = [p.clone() for p in [*agent.critic.parameters(), *agent.critic_targ.parameters()]]
+    for _ in range(3):
+        actor_before = [p.clone() for p in agent.actor.parameters()]
+        info = agent.update(b, lam=0.0, critic=False)
+        assert "loss/bc" in info and "loss/q" not in info
+        assert not all(torch.equal(a, c) for a, c in zip(actor_before, agent.actor.parameters(),
+                                                         strict=True))
+    assert all(torch.equal(a, c) for a, c in zip(
+        critic_before, [*agent.critic.parameters(), *agent.critic_targ.parameters()], strict=True))
+    assert "loss/q" in agent.update(b, lam=0.0)  # with the critic again: TD3's critic step
+
+
 def test_early_fusion_critic_depends_on_action_per_point_and_late_fusion_too() -> None:
     b = _batch()
     for fusion in ("early", "late"):
@@ -230,6 +247,8 @@ def test_config_rejects_bad_values() -> None:
         gd.Config(lam=1.5)
     with pytest.raises(ConfigError, match="num-envs"):
         gd.Config(num_envs=2)
+    with pytest.raises(ConfigError, match="pretrain_critic_updates"):
+        gd.Config(pretrain_updates=10, pretrain_critic_updates=11)
 
 
 # short episodes and a small camera keep the PyBullet part of these runs to a few seconds
@@ -289,3 +308,23 @@ def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
                      **{**TINY, "online": False, "use_rl": False, "actor_aux": False,
                         "critic_aux": False, "dataset": str(tmp_path / "a" / "expert_dataset.pt")})
     assert off.summary["updates"] == 10 + 40
+
+
+def test_pretraining_trains_the_critic_only_in_its_last_updates(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    def pretrained(name: str, **kw) -> dict:
+        tdrl.train("ga_ddpg", run_dir=tmp_path / name, progress=False, verbose=False,
+                   **{**TINY, "expert_episodes": 1, "total_steps": 1, "online": False, **kw})
+        first = sorted((tmp_path / name / "checkpoints").glob("*.pt"))[0]  # after pretraining
+        return torch.load(first, weights_only=True)["state"]["agent"]
+    bc_only = pretrained("bc", pretrain_critic_updates=0)
+    warm = pretrained("warm", pretrain_critic_updates=4)
+    # a critic never updated still equals its target copy; the actor moved in both runs
+    assert all(torch.equal(a, b) for a, b in zip(bc_only["critic"].values(),
+                                                 bc_only["critic_targ"].values(), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(warm["critic"].values(),
+                                                     warm["critic_targ"].values(), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(bc_only["actor"].values(),
+                                                     bc_only["actor_targ"].values(), strict=True))

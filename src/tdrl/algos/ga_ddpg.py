@@ -152,6 +152,11 @@ class Config:
     """DART: probability per expert step of a uniform random push instead."""
     pretrain_updates: int = 20_000
     """Gradient steps on D_expert before the online phase (phase 2)."""
+    pretrain_critic_updates: int | None = None
+    """How many of the last pretrain_updates also train the critic (TD + aux), at TD3's
+    policy_delay; the ones before are BC (+ aux) actor steps, one per update, as with
+    use_rl=false. None: every pretrain update trains the critic. BC first then a short critic
+    warm-up is the recipe measured best (RESULTS session 2/3: BC 7k, then 2k warm-up)."""
     pretrain_lam: float = 0.0
     """λ during pre-training: 0 pre-trains the actor by BC (+ aux) alone, as the paper does;
     the critic still learns TD (+ aux). A Q fitted on expert-only data rewards out-of-data
@@ -251,6 +256,10 @@ class Config:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.pretrain_updates < 0 or self.updates_per_step < 0 or self.eval_every < 0:
             raise ConfigError("pretrain_updates, updates_per_step and eval_every must be >= 0")
+        if self.pretrain_critic_updates is not None and not (
+                0 <= self.pretrain_critic_updates <= self.pretrain_updates):
+            raise ConfigError(f"pretrain_critic_updates must be in [0, pretrain_updates = "
+                              f"{self.pretrain_updates}], got {self.pretrain_critic_updates}")
         for name in ("point_widths", "actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must list positive widths; pass --{name.replace('_', '-')} 64")
@@ -330,19 +339,22 @@ class GADDPG:
         return {"loss/bc": l_bc.detach(), "loss/actor_aux": l_aux.detach(),
                 "loss/pi": loss.detach(), "debug/q_pi": q_pi.detach().mean()}
 
-    def update(self, b: GraspBatch, lam: float | None = None) -> dict[str, torch.Tensor]:
+    def update(self, b: GraspBatch, lam: float | None = None, critic: bool = True
+               ) -> dict[str, torch.Tensor]:
         """One critic step (RL) and, every policy_delay-th update, one actor step (weight λ,
-        cfg.lam unless given) and the Polyak updates of all four networks (encoders included)."""
+        cfg.lam unless given) and the Polyak updates of all four networks (encoders included).
+        critic=False (or use_rl=false): one BC (+ aux) actor step, λ = 0, the critic untouched."""
         self.n_updates += 1
         info: dict[str, torch.Tensor] = {}
-        if self.cfg.use_rl:
+        rl = self.cfg.use_rl and critic
+        if rl:
             info |= self.critic_step(b)
             if self.n_updates % self.cfg.policy_delay:
                 return info
         lam = self.cfg.lam if lam is None else lam
-        info |= self.actor_step(b, lam if self.cfg.use_rl else 0.0)
+        info |= self.actor_step(b, lam if rl else 0.0)
         polyak_update(self.actor_targ, self.actor, self.cfg.rho)
-        if self.cfg.use_rl:
+        if rl:
             polyak_update(self.critic_targ, self.critic, self.cfg.rho)
         return info
 
@@ -447,8 +459,12 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
         bar = Progress(cfg.pretrain_updates, "pretrain", initial=counters["pretrain_done"],
                        enabled=run.progress_enabled)
         info: dict[str, torch.Tensor] = {}
+        # the critic joins for the last pretrain_critic_updates (all of them if None)
+        critic_from = cfg.pretrain_updates - (cfg.pretrain_updates if cfg.pretrain_critic_updates
+                                              is None else cfg.pretrain_critic_updates)
         while counters["pretrain_done"] < cfg.pretrain_updates:
-            info |= agent.update(d_expert.sample(cfg.batch_size), lam=cfg.pretrain_lam)
+            info |= agent.update(d_expert.sample(cfg.batch_size), lam=cfg.pretrain_lam,
+                                 critic=counters["pretrain_done"] >= critic_from)
             counters["pretrain_done"] += 1
             if counters["pretrain_done"] % 200 == 0:
                 bar.update(counters["pretrain_done"], **info)
