@@ -310,6 +310,22 @@ def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
     assert off.summary["updates"] == 10 + 40
 
 
+
+def test_resume_without_buffers_reloads_the_runs_dataset(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    tdrl.train("ga_ddpg", run_dir=tmp_path / "a", progress=False, verbose=False,
+               **{**TINY, "total_steps": 20, "checkpoint_buffers": False})
+    size = torch.load(tmp_path / "a" / "expert_dataset.pt", weights_only=True)["size"]
+    assert size > 0
+    tdrl.train(resume=tmp_path / "a", total_steps=30, progress=False, verbose=False)
+    last = sorted((tmp_path / "a" / "checkpoints").glob("*.pt"))[-1]
+    assert torch.load(last, weights_only=True)["step"] >= 30
+    # the dataset file was neither emptied nor re-collected
+    assert torch.load(tmp_path / "a" / "expert_dataset.pt", weights_only=True)["size"] == size
+
+
 def test_pretraining_trains_the_critic_only_in_its_last_updates(tmp_path) -> None:
     pytest.importorskip("pybullet")
     import tdrl

@@ -439,9 +439,13 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
             out |= {"d_expert": d_expert.state_dict(), "d_online": d_online.state_dict()}
         return out
 
-    # phase 1: D_expert
-    if len(d_expert) == 0 and cfg.dataset is not None:
-        d_expert.load_state_dict(load_expert_dataset(Path(cfg.dataset), cfg.seed))
+    # phase 1: D_expert; a resume without buffers in its checkpoint (checkpoint_buffers=false)
+    # reloads the run's own saved dataset instead of training on an empty D_expert
+    saved = run.dir / "expert_dataset.pt"
+    dataset = (Path(cfg.dataset) if cfg.dataset is not None
+               else saved if run.resume_state is not None and saved.is_file() else None)
+    if len(d_expert) == 0 and dataset is not None:
+        d_expert.load_state_dict(load_expert_dataset(dataset, cfg.seed))
     elif len(d_expert) == 0 or counters["expert_episodes"] < cfg.expert_episodes:
         bar = Progress(cfg.expert_episodes, "expert data", initial=counters["expert_episodes"],
                        enabled=run.progress_enabled)
