@@ -248,7 +248,7 @@ def test_config_rejects_bad_values() -> None:
     with pytest.raises(ConfigError, match="num-envs"):
         gd.Config(num_envs=2)
     with pytest.raises(ConfigError, match="pretrain_critic_updates"):
-        gd.Config(pretrain_updates=10, pretrain_critic_updates=11)
+        gd.Config(pretrain_critic_updates=-1)
 
 
 # short episodes and a small camera keep the PyBullet part of these runs to a few seconds

@@ -1,25 +1,31 @@
-# GA-DDPG on tdrl/PandaGrasp-v0. Losses, γ = 0.95, expert-driven share 0.5, DART,
-# DAgger and hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.). Sizes are
-# the CPU budget of /work/shared/GRASPING.md ("A budget that fits"): ≈ 3k expert episodes
-# (≈ 45k transitions), 20k BC pre-training updates, then 15k online steps with one update each;
-# PointNet [32, 64, 128] on 256 points instead of PointNet++ on 1,024 (48× cheaper per update).
+# GA-DDPG on tdrl/PandaGrasp-v0. Losses, γ = 0.95, expert-driven share 0.5, DART, DAgger and
+# hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
+# on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2 and 3), in one
+# command: 1,500 DART expert episodes (≈ 28k transitions), 7,000 BC updates, 2,000 critic
+# warm-up updates on D_expert, then 3,000 online steps with one update each. Longer online
+# phases lowered held-out success in every measurement so far (RESULTS), so the run stops there.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
-expert_episodes: 3_000
+expert_episodes: 1_500
 dart_sigma: 0.1
 dart_push_prob: 0.05
-pretrain_updates: 20_000
+# BC (7,000 actor steps) first, then the critic joins for the last 2,000 (TD + aux on D_expert)
+pretrain_updates: 9_000
+pretrain_critic_updates: 2_000
 pretrain_lam: 0.0
-total_steps: 15_000
+total_steps: 3_000
 expert_drive_prob: 0.5
 online_fraction: 0.5
-# λ = 0.2 on raw Q collapsed the policy (RESULTS session 1: 1%); Q-normalised λ = 0.02 gave the
-# best held-out success measured (RESULTS session 2: 88.5% after 3k online steps, one seed)
+# λ = 0.2 on raw Q collapsed the policy (RESULTS session 1: 1%); Q-normalised λ = 0.02 is the
+# measured recipe (RESULTS sessions 2 and 3)
 lam: 0.02
 q_norm: true
 # the expert's own label off its approach corridor is "back to the pre-grasp": as DAgger labels
 # it collapsed BC + DAgger to 2.5%, the goal-directed label gave 86.5% (RESULTS session 2)
 dagger_label: approach
+actor_aux: false
+critic_aux: true
 gamma: 0.95
 rho: 0.995
 actor_lr: 3.0e-4
@@ -28,5 +34,6 @@ point_widths: [32, 64, 128]
 batch_size: 64
 updates_per_step: 1.0
 eval_episodes: 200
-eval_every: 5_000
-checkpoint_every: 5_000
+eval_every: 0
+checkpoint_every: 1_000
+log_every: 500

@@ -155,7 +155,8 @@ class Config:
     pretrain_critic_updates: int | None = None
     """How many of the last pretrain_updates also train the critic (TD + aux), at TD3's
     policy_delay; the ones before are BC (+ aux) actor steps, one per update, as with
-    use_rl=false. None: every pretrain update trains the critic. BC first then a short critic
+    use_rl=false. None (or ≥ pretrain_updates): every pretrain update trains the critic, so a
+    preset's value still works with a smaller --pretrain-updates. BC first then a short critic
     warm-up is the recipe measured best (RESULTS session 2/3: BC 7k, then 2k warm-up)."""
     pretrain_lam: float = 0.0
     """λ during pre-training: 0 pre-trains the actor by BC (+ aux) alone, as the paper does;
@@ -256,10 +257,9 @@ class Config:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.pretrain_updates < 0 or self.updates_per_step < 0 or self.eval_every < 0:
             raise ConfigError("pretrain_updates, updates_per_step and eval_every must be >= 0")
-        if self.pretrain_critic_updates is not None and not (
-                0 <= self.pretrain_critic_updates <= self.pretrain_updates):
-            raise ConfigError(f"pretrain_critic_updates must be in [0, pretrain_updates = "
-                              f"{self.pretrain_updates}], got {self.pretrain_critic_updates}")
+        if self.pretrain_critic_updates is not None and self.pretrain_critic_updates < 0:
+            raise ConfigError(f"pretrain_critic_updates must be >= 0 (or null: all), got "
+                              f"{self.pretrain_critic_updates}")
         for name in ("point_widths", "actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must list positive widths; pass --{name.replace('_', '-')} 64")
@@ -464,8 +464,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                        enabled=run.progress_enabled)
         info: dict[str, torch.Tensor] = {}
         # the critic joins for the last pretrain_critic_updates (all of them if None)
-        critic_from = cfg.pretrain_updates - (cfg.pretrain_updates if cfg.pretrain_critic_updates
-                                              is None else cfg.pretrain_critic_updates)
+        critic_from = max(0, cfg.pretrain_updates - (cfg.pretrain_updates if cfg.pretrain_critic_updates
+                                                     is None else cfg.pretrain_critic_updates))
         while counters["pretrain_done"] < cfg.pretrain_updates:
             info |= agent.update(d_expert.sample(cfg.batch_size), lam=cfg.pretrain_lam,
                                  critic=counters["pretrain_done"] >= critic_from)
