@@ -71,3 +71,10 @@ def test_automatic_preset_is_found_for_the_env():
     cfg = resolve_config("q_learning", env="FrozenLake-v1", notes=notes)
     assert notes and "configs/q_learning/FrozenLake-v1.yaml" in notes[0]
     assert cfg.lr_schedule == "visits"
+
+
+def test_exponent_without_a_dot_is_a_float():
+    # YAML 1.1 (PyYAML) reads 1e-4 as a string; a float field takes it as the number it is
+    assert from_dict(QLearningConfig, {"lr": "1e-4"}).lr == 1e-4
+    with pytest.raises(ConfigError, match="lr must be a number"):
+        from_dict(QLearningConfig, {"lr": "fast"})
