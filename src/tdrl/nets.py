@@ -9,8 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-_MKLDNN_MATMUL = torch.backends.mkldnn.matmul  # its fp32_precision is "bf16" inside
-# tdrl.utils.matmul_precision("bf16") blocks
+# fp32_precision is "bf16" inside tdrl.utils.matmul_precision("bf16") blocks
+_MKLDNN_MATMUL = torch.backends.mkldnn.matmul
 
 
 def bf16_products() -> bool:
@@ -21,9 +21,10 @@ def bf16_products() -> bool:
 def linear(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
     """`layer(x)`, with the bias added in place after the product where that is faster.
 
-    Under bf16 products, oneDNN's addmm with its fused bias takes ~15 µs longer than mm plus
-    an in-place add at 256×256×256 (61 + 8 vs 76 µs); in float32, MKL's fused bias is the faster.
-    Same values either way (the product is accumulated in float32 before the bias is added).
+    Under bf16 products, oneDNN's addmm with its fused bias is slower than mm plus an in-place
+    add (`benchmarks/offpolicy_vs_sb3.py --profile`: "bf16" vs "bf16, fused bias"); in float32,
+    MKL's fused bias is the faster. Same values either way (the product is accumulated in
+    float32 before the bias is added).
     """
     if x.dim() == 2 and layer.bias is not None and bf16_products():
         return torch.mm(x, layer.weight.t()).add_(layer.bias)

@@ -464,8 +464,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                        enabled=run.progress_enabled)
         info: dict[str, torch.Tensor] = {}
         # the critic joins for the last pretrain_critic_updates (all of them if None)
-        critic_from = max(0, cfg.pretrain_updates - (cfg.pretrain_updates if cfg.pretrain_critic_updates
-                                                     is None else cfg.pretrain_critic_updates))
+        critic_from = (0 if cfg.pretrain_critic_updates is None
+                       else max(0, cfg.pretrain_updates - cfg.pretrain_critic_updates))
         while counters["pretrain_done"] < cfg.pretrain_updates:
             info |= agent.update(d_expert.sample(cfg.batch_size), lam=cfg.pretrain_lam,
                                  critic=counters["pretrain_done"] >= critic_from)
