@@ -161,7 +161,9 @@ def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 200,
         loss.backward()
         opt.step()
 
-    lean_bias = tdrl.nets.bf16_products  # False: every product through addmm/baddbmm
+    # tdrl.nets.linear/batched_linear add the bias after the product where bf16_products();
+    # a stand-in returning False sends every product through addmm/baddbmm (the fused bias)
+    lean_bias = tdrl.nets.bf16_products
     variants = {"fp32": ("fp32", tdrl.optim.descend, lean_bias),
                 "bf16": ("bf16", tdrl.optim.descend, lean_bias),
                 "bf16, backward+step": ("bf16", backward_and_step, lean_bias),

@@ -310,7 +310,6 @@ def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
     assert off.summary["updates"] == 10 + 40
 
 
-
 def test_resume_without_buffers_reloads_the_runs_dataset(tmp_path) -> None:
     pytest.importorskip("pybullet")
     import tdrl

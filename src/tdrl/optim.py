@@ -4,14 +4,14 @@ On a CPU, one update of a 256×256 MLP takes a few milliseconds, and `Optimizer.
 Python (hooks, profiler range, per-parameter state lookups, `zero_grad`) costs about as much
 as the fused Adam kernel itself. `descend` computes the gradients with `torch.autograd.grad`
 (nothing is written to `.grad`, so there is nothing to zero) and, once the optimiser's state
-exists, calls torch's functional fused Adam on that very state: the same arithmetic as
-`step()`, and `optimizer.state_dict()` (checkpoints) stays what it would have been.
+exists, runs torch's fused Adam kernel on that very state, as `step()` would (without its
+regrouping of the tensors by device and dtype): the same arithmetic, and
+`optimizer.state_dict()` (checkpoints) stays what it would have been.
 """
 
 from __future__ import annotations
 
 import torch
-from torch.optim.adam import adam as functional_adam
 
 
 def adam(params: object, lr: float) -> torch.optim.Adam:
@@ -20,18 +20,22 @@ def adam(params: object, lr: float) -> torch.optim.Adam:
 
 
 def _lean(optimizer: torch.optim.Optimizer) -> bool:
-    """Whether `optimizer` is a plain fused Adam that `functional_adam` reproduces exactly."""
+    """Whether `optimizer` is a plain fused Adam, with float lr, over tensors of one device and
+    dtype: what one `torch._fused_adam_` call reproduces exactly."""
     if not isinstance(optimizer, torch.optim.Adam) or len(optimizer.param_groups) != 1:
         return False
     group = optimizer.param_groups[0]
     return bool(group["fused"]) and not group["amsgrad"] and \
-        not group.get("decoupled_weight_decay", False) and not group["differentiable"]
+        not group.get("decoupled_weight_decay", False) and not group["differentiable"] and \
+        not isinstance(group["lr"], torch.Tensor) and \
+        len({(p.device, p.dtype) for p in group["params"]}) == 1
 
 
 def fused_adam_step(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor]) -> bool:
     """`optimizer.step()` with gradients `grads` (one per parameter of its single group), run as
-    torch's functional fused Adam on the optimiser's own state; False (nothing done) where that
-    would not be exactly `step()`: another optimiser, AMSGrad, or no state yet (first step)."""
+    torch's fused Adam kernel on the optimiser's own state; False (nothing done) where that
+    would not be exactly `step()`: another optimiser, AMSGrad, mixed devices, or no state yet
+    (first step)."""
     if not _lean(optimizer):
         return False
     group = optimizer.param_groups[0]
@@ -41,15 +45,7 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, grads: list[torch.Tensor])
         return False
     moments = [state[p] for p in params]
     steps = [m["step"] for m in moments]
-    if len({(p.device, p.dtype) for p in params}) != 1 or isinstance(group["lr"], torch.Tensor):
-        functional_adam(params, grads, [m["exp_avg"] for m in moments],
-                        [m["exp_avg_sq"] for m in moments], [], steps, fused=True, amsgrad=False,
-                        beta1=group["betas"][0], beta2=group["betas"][1], lr=group["lr"],
-                        weight_decay=group["weight_decay"], eps=group["eps"],
-                        maximize=group["maximize"])
-        return True
-    # what functional_adam(fused=True) runs for tensors on one device with one dtype, without
-    # its per-call regrouping by device and dtype (~35 µs of Python, a third of an actor's step)
+    # what step() runs for tensors of one device and dtype, minus its per-call regrouping
     torch._foreach_add_(steps, 1)
     torch._fused_adam_(params, grads, [m["exp_avg"] for m in moments],
                        [m["exp_avg_sq"] for m in moments], [], steps, amsgrad=False,
