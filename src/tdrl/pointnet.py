@@ -18,7 +18,7 @@ Heads return raw outputs; ga_ddpg.py turns them into poses:
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -42,6 +42,40 @@ def point_features(obs: PointObs, action: torch.Tensor | None = None) -> torch.T
     return feats
 
 
+class LinearMaxPool(torch.autograd.Function):
+    """max_n (h_n Wᵀ + b) over the points n: PointNet's last per-point layer and its max-pool
+    as one autograd node, (B, N, C_in) → (B, C_out).
+
+    Only the winning point of each (sample, channel) receives gradient, so the backward gathers
+    those B·C_out rows of h instead of materialising the (B, N, C_out) gradient of the layer's
+    output (autograd's max backward fills it with zeros, then two products over all B·N points
+    and a ReLU mask read it back): the same numbers, several passes over the largest tensor of
+    the network fewer (`benchmarks/ga_ddpg_speed.py`).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, h: torch.Tensor, weight: torch.Tensor,
+                bias: torch.Tensor) -> torch.Tensor:
+        # max_n (h_n Wᵀ) + b = max_n (h_n Wᵀ + b): the bias is added to the (B, C_out) maxima
+        # instead of to all B·N rows
+        values, winners = torch.matmul(h, weight.t()).max(dim=1)  # (B, C_out) each
+        ctx.save_for_backward(h, weight, winners)
+        return values.add_(bias)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        h, weight, winners = ctx.saved_tensors
+        index = winners.unsqueeze(-1).expand(-1, -1, h.shape[-1])  # (B, C_out, C_in)
+        grad_h = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:  # ∂L/∂h_n = Σ_c [n wins c] g_c W_c
+            grad_h = torch.zeros_like(h).scatter_add_(1, index, grad.unsqueeze(-1) * weight)
+        if ctx.needs_input_grad[1]:  # ∂L/∂W_c = Σ_b g_bc h_b,winner(b,c)
+            grad_w = (grad.unsqueeze(-1) * torch.gather(h, 1, index)).sum(dim=0)
+        if ctx.needs_input_grad[2]:
+            grad_b = grad.sum(dim=0)
+        return grad_h, grad_w, grad_b
+
+
 class PointNetEncoder(nn.Module):
     """Shared per-point MLP (ReLU after every layer) + max-pool: (B, N, C) → (B, widths[-1])."""
 
@@ -51,7 +85,16 @@ class PointNetEncoder(nn.Module):
         self.out_dim = widths[-1]
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
-        return self.point_mlp(feats).max(dim=1).values
+        *hidden, last, _ = self.point_mlp  # [Linear, ReLU]*, Linear, ReLU
+        b, n, _ = feats.shape
+        # points as rows of one 2-D batch: each Linear then returns a fresh tensor, so its ReLU
+        # can run in place (a Linear's backward does not read its output); on a 3-D input the
+        # Linear returns a view, and an in-place op on a view makes autograd copy it twice more
+        h = feats.reshape(b * n, -1)
+        for module in hidden:
+            h = torch.relu_(h) if isinstance(module, nn.ReLU) else module(h)
+        # max_n ReLU(z_n) = ReLU(max_n z_n) (ReLU is monotone): pool first, then a (B, C) ReLU
+        return torch.relu(LinearMaxPool.apply(h.view(b, n, -1), last.weight, last.bias))
 
 
 class GraspActor(nn.Module):
