@@ -343,3 +343,17 @@ def test_pretraining_trains_the_critic_only_in_its_last_updates(tmp_path) -> Non
                                                      warm["critic_targ"].values(), strict=True))
     assert not all(torch.equal(a, b) for a, b in zip(bc_only["actor"].values(),
                                                      bc_only["actor_targ"].values(), strict=True))
+
+
+def test_online_lr_decay_is_linear_in_the_online_step(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    # offline, the 40 "online" steps come in chunks of 25: the second starts at step 25
+    tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
+               **{**TINY, "expert_episodes": 1, "online": False, "online_lr_decay": True,
+                  "actor_lr": 4e-4, "critic_lr": 2e-4})
+    last = sorted((tmp_path / "run" / "checkpoints").glob("*.pt"))[-1]
+    agent = torch.load(last, weights_only=True)["state"]["agent"]
+    assert agent["actor_opt"]["param_groups"][0]["lr"] == pytest.approx(4e-4 * (1 - 25 / 40))
+    assert agent["critic_opt"]["param_groups"][0]["lr"] == pytest.approx(2e-4 * (1 - 25 / 40))
