@@ -46,3 +46,16 @@ def test_encoder_without_grad_and_single_layer() -> None:
     feats = torch.randn(2, 10, 4)
     with torch.no_grad():
         torch.testing.assert_close(encoder(feats), reference(encoder, feats))
+
+
+def test_encoder_without_grad_equals_the_fused_path() -> None:
+    torch.manual_seed(3)
+    encoder = PointNetEncoder(4, (8, 16))
+    feats = torch.randn(3, 20, 4)
+    with_grad = encoder(feats)
+    assert with_grad.requires_grad
+    with torch.no_grad():
+        torch.testing.assert_close(encoder(feats), with_grad.detach(), rtol=0, atol=0)
+    frozen = PointNetEncoder(4, (8, 16)).requires_grad_(False)
+    frozen.load_state_dict(encoder.state_dict())
+    torch.testing.assert_close(frozen(feats), with_grad.detach(), rtol=0, atol=0)

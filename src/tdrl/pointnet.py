@@ -93,8 +93,12 @@ class PointNetEncoder(nn.Module):
         h = feats.reshape(b * n, -1)
         for module in hidden:
             h = torch.relu_(h) if isinstance(module, nn.ReLU) else module(h)
+        h = h.view(b, n, -1)
         # max_n ReLU(z_n) = ReLU(max_n z_n) (ReLU is monotone): pool first, then a (B, C) ReLU
-        return torch.relu(LinearMaxPool.apply(h.view(b, n, -1), last.weight, last.bias))
+        if torch.is_grad_enabled() and (h.requires_grad or last.weight.requires_grad):
+            return torch.relu(LinearMaxPool.apply(h, last.weight, last.bias))
+        # no backward to come (targets, acting): amax, several times cheaper than max's indices
+        return torch.relu(torch.matmul(h, last.weight.t()).amax(dim=1).add_(last.bias))
 
 
 class GraspActor(nn.Module):
