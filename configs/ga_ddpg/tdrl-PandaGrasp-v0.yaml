@@ -3,10 +3,11 @@
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
 # measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2 and 3), in one
 # command: 1,500 DART expert episodes (≈ 28k transitions), 7,000 BC updates, 2,000 critic
-# warm-up updates on D_expert, then 3,000 online steps with one update each: 16.4 min on one
-# core (load ≈ 2). Measured (RESULTS session 3, 200 test episodes, seeds 0/1/2): 79.0 / 81.0 /
-# 72.5%, below the run's own BC checkpoint (84.5 / 79.5 / 84.5%): the online phase is noisy at this
-# budget. Longer online phases were lower still in session 2, so the run stops at 3,000 steps.
+# warm-up updates on D_expert, then 3,000 online steps with one update each: 15.4–16.3 min on
+# one core (load ≈ 2). Measured (RESULTS session 4, 200 test episodes, seeds 0/1/2): 82.0 / 81.0 /
+# 81.5%, below BC checkpoints of this recipe (session 3: 84.5 / 79.5 / 84.5%): the online phase is
+# noisy at this budget. Longer online phases (session 2; session 4, also with the step size
+# decayed to 0) were lower still, so the run stops at 3,000 steps.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
 expert_episodes: 1_500
