@@ -1,9 +1,9 @@
 """Where a grasping policy fails: a trained run and the expert on the same held-out episodes.
 
-Plays `tdrl eval`'s evaluation episodes (the same reset seeds) once with the run's policy and
-once with the privileged expert, then prints how often each succeeds, split by how the episode
-ended: the depth trigger (object `close_depth` between the fingers) or the horizon T. Writes
-the per-episode outcomes (success, length, object) to --out as JSON.
+Runs `tdrl eval`'s evaluation episodes (`evaluate_policy`, the same reset seeds) once with the
+run's policy and once with the privileged expert, then prints how often each succeeds, split by
+how the episode ended: the depth trigger (object `close_depth` between the fingers) or the
+horizon T. Writes the per-episode outcomes (object, success, length) to --out as JSON.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/ga_ddpg_failures.py pretrained/ga_ddpg \
         --episodes 200 --out runs/failures.json
@@ -23,23 +23,12 @@ from tdrl import api
 from tdrl.config import load_yaml
 from tdrl.envs.grasp.env import PandaGraspEnv
 from tdrl.envs.grasp.expert import GraspExpert
-from tdrl.evaluation import episode_seed
+from tdrl.evaluation import episode_seed, evaluate_policy
 
 
-def play(env: PandaGraspEnv, act: Any, seed: int) -> dict[str, Any]:
-    obs, _ = env.reset(seed=seed)
-    done, length, info = False, 0, {}
-    while not done:
-        obs, _, terminated, truncated, info = env.step(act(obs))
-        length += 1
-        done = terminated or truncated
-    return {"success": bool(info["success"]), "length": length, "object": info["object"]}
-
-
-def summary(rows: list[dict[str, Any]], who: str, horizon: int) -> str:
-    ok = np.array([r[who]["success"] for r in rows])
-    at_t = np.array([r[who]["length"] >= horizon for r in rows])
-    parts = [f"{who}: {ok.mean():.1%} of {len(rows)}"]
+def summary(who: str, result: dict[str, Any], horizon: int) -> str:
+    ok, at_t = np.array(result["successes"]), np.array(result["lengths"]) >= horizon
+    parts = [f"{who}: {ok.mean():.1%} of {len(ok)}"]
     for name, mask in (("depth trigger", ~at_t), ("horizon T", at_t)):
         if mask.any():
             parts.append(f"{name} {ok[mask].mean():.1%} of {int(mask.sum())}")
@@ -57,23 +46,33 @@ def main() -> None:
     _, _, policy = api.load(ns.run)
     env_kwargs = dict(load_yaml(ns.run / "config.yaml").get("env_kwargs") or {})
     env_kwargs.pop("split", None)
-    env = PandaGraspEnv(split=ns.split, **env_kwargs)
-    expert = GraspExpert(env)
-    rows = []
-    for ep in range(ns.episodes):
-        seed = episode_seed(ns.seed, ep, stream=1)
-        rows.append({"episode": ep, "policy": play(env, policy, seed),
-                     "expert": play(env, lambda _obs: expert.action(), seed)})
+
+    def make() -> PandaGraspEnv:
+        return PandaGraspEnv(split=ns.split, **env_kwargs)
+
+    learner = evaluate_policy(make(), policy, ns.episodes, seed=ns.seed)
+    expert_env = make()
+    expert = GraspExpert(expert_env)
+    by_expert = evaluate_policy(expert_env, lambda _obs: expert.action(), ns.episodes, ns.seed)
+    env = make()  # each episode's object, from its reset alone
+    objects = [env.reset(seed=episode_seed(ns.seed, ep, stream=1))[1]["object"]
+               for ep in range(ns.episodes)]
     env.close()
     horizon = env.config.horizon
-    print(summary(rows, "policy", horizon))
-    print(summary(rows, "expert", horizon))
-    failed = collections.Counter(r["policy"]["object"] for r in rows if not r["policy"]["success"])
-    at_t = sum(r["policy"]["length"] >= horizon for r in rows if not r["policy"]["success"])
-    print(f"policy failures: {sum(failed.values())}, {at_t} of them at the horizon; "
-          f"objects failed more than once: {[o for o, n in failed.items() if n > 1]}")
+    print(summary("policy", learner, horizon))
+    print(summary("expert", by_expert, horizon))
+    failed = [ep for ep, ok in enumerate(learner["successes"]) if not ok]
+    at_t = sum(learner["lengths"][ep] >= horizon for ep in failed)
+    repeats = [o for o, n in collections.Counter(objects[ep] for ep in failed).items() if n > 1]
+    print(f"policy failures: {len(failed)}, {at_t} of them at the horizon; "
+          f"objects failed more than once: {repeats}")
     if ns.out is not None:
         ns.out.parent.mkdir(parents=True, exist_ok=True)
+        rows = [{"episode": ep, "object": objects[ep],
+                 "policy_success": learner["successes"][ep], "policy_length": learner["lengths"][ep],
+                 "expert_success": by_expert["successes"][ep],
+                 "expert_length": by_expert["lengths"][ep]}
+                for ep in range(ns.episodes)]
         ns.out.write_text(json.dumps(rows))
 
 

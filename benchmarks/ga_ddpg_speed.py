@@ -23,7 +23,7 @@ from tdrl import pointnet
 from tdrl.algos import ga_ddpg
 from tdrl.envs import make_env
 from tdrl.envs.grasp.expert import DartNoise, GraspExpert
-from tdrl.grasp_data import rollout
+from tdrl.grasp_data import GraspReplay, rollout
 from tdrl.utils import flush_denormals
 
 
@@ -46,7 +46,7 @@ def main() -> None:
                          actor_hidden=tuple(ns.hidden), critic_hidden=tuple(ns.hidden))
     env = make_env("tdrl/PandaGrasp-v0", split="train", **env_kwargs)
     expert, rng = GraspExpert(env), np.random.default_rng(0)
-    data, _ = ga_ddpg._buffers(cfg, 0)
+    data = GraspReplay(10_000, env_kwargs["num_points"], gripper_points=True, seed=0)
     for i in range(ns.episodes):
         data.add_episode(rollout(env, expert, i, rng, None, DartNoise(0.1, 0.05), True, False))
     env.close()

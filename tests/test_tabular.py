@@ -116,6 +116,17 @@ def test_taxi_model_is_solvable():
     assert (model.P - model.P_cont).max() == 1.0  # the drop-off transition ends the episode
     result = tdrl.evaluation.evaluate_policy(env, lambda s: int(Q[s].argmax()), episodes=5)
     assert result["return_mean"] > 0  # every episode delivers the passenger (+20, −1 per move)
+    # per episode: −1 for each of the length − 1 moves, +20 for the drop-off
+    assert result["returns"] == [21.0 - n for n in result["lengths"]]
+    assert "successes" not in result  # Taxi's info has no success flag
+
+    class Delivered(gym.Wrapper):
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated, truncated, {**info, "success": reward > 0}
+
+    flagged = tdrl.evaluation.evaluate_policy(Delivered(env), lambda s: int(Q[s].argmax()), 5)
+    assert flagged["successes"] == [True] * 5 and flagged["success_rate"] == 1.0
 
 
 def test_q_learning_target_terminated_vs_truncated():

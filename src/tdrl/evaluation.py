@@ -22,7 +22,8 @@ def episode_seed(seed: int, episode: int, stream: int) -> int:
 
 def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
                     video_dir: Path | None = None) -> dict[str, Any]:
-    """Mean/std of undiscounted episode return and length; `success_rate` when info has it."""
+    """Mean/std of undiscounted episode return and length, and each episode's return and length;
+    `success_rate` and each episode's success when the final info has ``success``."""
     if video_dir is not None:
         env = _record(env, video_dir)
     returns, lengths, successes = [], [], []
@@ -45,8 +46,10 @@ def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
         "return_std": float(np.std(returns)) if returns else float("nan"),
         "length_mean": float(np.mean(lengths)) if lengths else float("nan"),
         "returns": returns,
+        "lengths": lengths,
     }
     if successes:
+        result["successes"] = successes
         result["success_rate"] = float(np.mean(successes))
         result["success_stderr"] = float(np.std(successes) / np.sqrt(len(successes)))
     return result

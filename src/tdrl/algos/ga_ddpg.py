@@ -199,8 +199,9 @@ class Config:
     """Adam step size of the critic (encoder and heads)."""
     online_lr_decay: bool = False
     """Decay both step sizes linearly from actor_lr / critic_lr to 0 over the online phase
-    (phase 3; pre-training runs at the full step size), so the last updates average instead of
-    jump: at a constant step size, held-out success swung by up to 15 points per 1k online steps."""
+    (phase 3; pre-training runs at the full step size). Tried against the within-run swings of
+    held-out success (up to 15 points per 1k online steps): they remained, and 6k decayed steps
+    scored no better than 3k constant ones (benchmarks/RESULTS_ga_ddpg.md, session 4)."""
     point_widths: tuple[int, ...] = (32, 64, 128)
     """Widths of the per-point MLP of each PointNet encoder."""
     actor_hidden: tuple[int, ...] = (256,)
