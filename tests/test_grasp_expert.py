@@ -51,6 +51,30 @@ def test_top_grasp_of_a_box_closes_across_its_narrow_side() -> None:
     np.testing.assert_allclose(grasps[0][:3, :2], -grasps[1][:3, :2], atol=1e-12)
 
 
+def test_grasp_ranking_tells_finger_swapped_twins_apart_from_afar() -> None:
+    ee = np.eye(4)
+    grasp = np.eye(4)
+    grasp[:3, :3] = geo.rotvec_to_matrix(np.array([0.0, 0.0, np.deg2rad(40.0)]))
+    grasp[:3, 3] = [0.3, -0.2, 0.5]
+    twin = grasp.copy()
+    twin[:3, :2] *= -1.0  # rotated π about the approach axis: 220° from the EE
+    # mean L1 (L_POSE) ties them from afar: the expert's old ranking, a coin toss
+    assert geo.control_point_distance(ee, grasp) == pytest.approx(
+        geo.control_point_distance(ee, twin), abs=1e-12)
+    rms = geo.control_point_rms(ee, np.stack([grasp, twin]))
+    cps = geo.gripper_control_points()
+    s = cps[2] - cps[1]  # the left finger's offset from the axis (left base − palm centre)
+    # mean squared distances differ by 16 s_ee · s_grasp / 6: 8 s·s per finger pair (base,
+    # tip), averaged over the 6 points
+    gap = 16.0 * float(s @ (grasp[:3, :3] @ s)) / 6.0
+    assert rms[1] ** 2 - rms[0] ** 2 == pytest.approx(gap, rel=1e-9)
+    assert rms[0] < rms[1]  # the twin turned the short way round is the nearer
+    np.testing.assert_allclose(
+        geo.control_point_rms(ee, grasp[None]),
+        np.sqrt(np.mean(np.sum((geo.transform_points(grasp, cps) - cps) ** 2, axis=1))),
+        rtol=1e-12)
+
+
 def test_too_wide_objects_get_no_grasp() -> None:
     points = _box_surface((0.12, 0.12, 0.04))
     approaches = np.array([[0.0, 0.0, -1.0], [np.sin(0.5), 0.0, -np.cos(0.5)]])

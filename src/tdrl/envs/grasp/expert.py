@@ -4,12 +4,12 @@ The expert reads the simulator (object pose and shape, robot joints), which the 
 sees. Once per episode it ray-casts the object's surface and synthesises a goal *set* of
 parallel-jaw grasps from many approach directions (top-down and tilted at several azimuths,
 closing across the narrow or the wide side, both finger orders). At every call it takes the
-grasp nearest to the current EE by control-point distance among those that are reachable (IK on
-a kinematic twin, cached) and clear of the table, sticking to its previous choice unless another
-is clearly nearer. It moves in joint space to a pre-grasp standoff on the approach axis, then in
-a straight line along the axis into the grasp. It replans from whatever state it is asked about
-(DAgger labels, pushes) in a few milliseconds once the episode's grasp set exists; the only
-memory it keeps is that grasp set, IK seeds and the current choice.
+grasp nearest to the current EE by root-mean-square control-point distance among those that are
+reachable (IK on a kinematic twin, cached) and clear of the table, sticking to its previous
+choice unless another is clearly nearer. It moves in joint space to a pre-grasp standoff on the
+approach axis, then in a straight line along the axis into the grasp. It replans from whatever
+state it is asked about (DAgger labels, pushes) in a few milliseconds once the episode's grasp
+set exists; the only memory it keeps is that grasp set, IK seeds and the current choice.
 
 Labels, matching GA-DDPG: the action a*_t realises ``T_ee⁻¹ T_target`` (clipped to the action
 bounds); the goal g*_t = ``T_ee⁻¹ T_grasp`` is the chosen final grasp relative to the current
@@ -278,9 +278,10 @@ class GraspExpert:
     def chosen_grasp(self) -> np.ndarray:
         """T_world_grasp: the feasible grasp of the goal set nearest to the EE.
 
-        Nearest by control-point distance, with hysteresis: the grasp being executed is kept
-        unless another becomes 1.25× nearer or it turns infeasible, so two almost equally near
-        grasps cannot make the arm dither between them.
+        Nearest by root-mean-square control-point distance (`geometry.control_point_rms`,
+        which, unlike L1, tells a grasp from its finger-swapped twin from afar), with
+        hysteresis: the grasp being executed is kept unless another becomes 1.25× nearer or it
+        turns infeasible, so two almost equally near grasps cannot make the arm dither.
         """
         grasps = self.grasp_set()
         self._pre_joints = None
@@ -294,10 +295,7 @@ class GraspExpert:
         hull = np.concatenate([hull, hull - [0.0, 0.0, self.config.standoff]])  # and pre-grasp
         heights = np.einsum("gj,pj->gp", grasps[:, 2, :3], hull) + grasps[:, None, 2, 3]
         clear = heights.min(axis=1) > self.config.table_clearance - 1e-3
-        cps = geo.gripper_control_points()
-        ee_cps = geo.transform_points(t_world_ee, cps)
-        grasp_cps = np.einsum("gij,pj->gpi", grasps[:, :3, :3], cps) + grasps[:, None, :3, 3]
-        dist = np.abs(grasp_cps - ee_cps).sum(axis=2).mean(axis=1)
+        dist = geo.control_point_rms(t_world_ee, grasps)
         order = [int(i) for i in np.argsort(np.where(clear, dist, dist + 1e3))]
         if self._current is not None and self._current < len(grasps):
             # Try the current grasp first unless a clear rival is much nearer.

@@ -199,6 +199,24 @@ def control_point_distance(mat_a: np.ndarray, mat_b: np.ndarray) -> float:
     return float(np.abs(diff).sum(axis=1).mean())
 
 
+def control_point_rms(pose: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Root-mean-square distance (G,) between the control points at ``pose`` (4, 4) and at each
+    of ``poses`` (G, 4, 4), all in one frame: how the expert ranks grasps by nearness.
+
+    Not the mean L1 distance of L_POSE (`control_point_distance`): from afar that ties a grasp
+    with its finger-swapped twin (per coordinate, |d + s| + |d − s| = 2|d| whenever |s| ≤ |d|,
+    s the fingers' offset from their centre), so the choice between the two ways of turning
+    the wrist, up to 180° apart, would be a coin toss no policy can predict from its point
+    cloud. The mean squared distances of twins differ by 16 s_pose · s_grasp / 6 (8 s · s for
+    each finger pair, base and tip): the twin whose fingers already open the EE's way is
+    nearer.
+    """
+    points = gripper_control_points()
+    at_pose = transform_points(pose, points)
+    at_poses = np.einsum("gij,pj->gpi", poses[:, :3, :3], points) + poses[:, None, :3, 3]
+    return np.sqrt(np.square(at_poses - at_pose).sum(axis=2).mean(axis=1))
+
+
 def frame_from_z_axis(z_axis: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
     """Rotation (3, 3) whose z column is ``z_axis`` and whose y column is as close to
     ``y_hint`` as orthogonality allows (``y_hint`` must not be parallel to ``z_axis``)."""
