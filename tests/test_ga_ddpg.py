@@ -249,6 +249,10 @@ def test_config_rejects_bad_values() -> None:
         gd.Config(num_envs=2)
     with pytest.raises(ConfigError, match="pretrain_critic_updates"):
         gd.Config(pretrain_critic_updates=-1)
+    with pytest.raises(ConfigError, match="expert-tilts-deg"):
+        gd.Config(expert_tilts_deg=(0.0, 75.0))
+    with pytest.raises(ConfigError, match="expert-tilts-deg"):
+        gd.Config(expert_tilts_deg=())
 
 
 # short episodes and a small camera keep the PyBullet part of these runs to a few seconds
@@ -283,6 +287,25 @@ def test_one_short_training_run_end_to_end(tmp_path) -> None:
     gd.export_policy(tmp_path / "run", tmp_path / "slim")
     result = tdrl.evaluate(tmp_path / "slim", episodes=1, env_kwargs={"split": "test"})
     assert "success_rate" in result
+
+
+def test_expert_tilts_reach_the_expert_and_its_goal_set(tmp_path, monkeypatch) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    experts: list[gd.GraspExpert] = []
+    real = gd.GraspExpert
+
+    def spy(env: object, config: gd.ExpertConfig | None = None) -> gd.GraspExpert:
+        experts.append(real(env, config))
+        return experts[-1]
+
+    monkeypatch.setattr(gd, "GraspExpert", spy)
+    tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
+               **{**TINY, "total_steps": 10, "expert_tilts_deg": (0.0,)})
+    assert experts[0].config.tilts_deg == (0.0,)
+    # its goal set is synthesised from the straight-down approach alone
+    np.testing.assert_allclose(experts[0]._approaches, [[0.0, 0.0, -1.0]], atol=1e-12)
 
 
 def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:

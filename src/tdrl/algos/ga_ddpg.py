@@ -39,7 +39,7 @@ from tdrl import checkpoint
 from tdrl.config import check_run_settings, save_yaml
 from tdrl.envs import make_env
 from tdrl.envs.grasp import geometry as geo
-from tdrl.envs.grasp.expert import DartNoise, GraspExpert
+from tdrl.envs.grasp.expert import DartNoise, ExpertConfig, GraspExpert
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
 from tdrl.grasp_data import GraspBatch, GraspReplay, MixedSampler, obs_to_tensors, rollout
@@ -146,6 +146,9 @@ class Config:
     init_checkpoint: str | None = None
     """A ga_ddpg checkpoint whose actor and critic (and their targets) to start from, e.g. a
     BC run's; optimisers, counters and buffers start fresh. The widths must match."""
+    expert_tilts_deg: tuple[float, ...] = (0.0, 20.0, 35.0)
+    """Approach tilts of the expert's goal set (`ExpertConfig.tilts_deg`; every tilt > 0 at 8
+    azimuths): (0,) keeps only top-down grasps. Data, DAgger and goal labels all use it."""
     dart_sigma: float = 0.1
     """DART: std of Gaussian noise on executed expert actions (labels stay clean)."""
     dart_push_prob: float = 0.05
@@ -265,6 +268,9 @@ class Config:
         if self.pretrain_critic_updates is not None and self.pretrain_critic_updates < 0:
             raise ConfigError(f"pretrain_critic_updates must be >= 0 (or null: all), got "
                               f"{self.pretrain_critic_updates}")
+        if not self.expert_tilts_deg or not all(0.0 <= t < 60.0 for t in self.expert_tilts_deg):
+            raise ConfigError(f"expert_tilts_deg must list approach tilts in [0, 60) degrees, got "
+                              f"{self.expert_tilts_deg}; pass --expert-tilts-deg 0")
         for name in ("point_widths", "actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must list positive widths; pass --{name.replace('_', '-')} 64")
@@ -418,7 +424,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     raw = env.unwrapped
     if not hasattr(raw, "ee_pose"):
         raise UserError(f"ga_ddpg needs tdrl/PandaGrasp-v0 (an expert), not {cfg.env}; use td3")
-    expert = GraspExpert(env)
+    expert = GraspExpert(env, ExpertConfig(tilts_deg=tuple(cfg.expert_tilts_deg)))
     dart = DartNoise(cfg.dart_sigma, cfg.dart_push_prob)
     agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, device)
     d_expert, d_online = _buffers(cfg, cfg.seed)
