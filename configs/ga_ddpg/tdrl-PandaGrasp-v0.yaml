@@ -1,16 +1,21 @@
 # GA-DDPG on tdrl/PandaGrasp-v0. Losses, γ = 0.95, expert-driven share 0.5, DART, DAgger and
 # hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
-# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2 and 3), in one
-# command: 1,500 DART expert episodes (≈ 28k transitions), 7,000 BC updates, 2,000 critic
-# warm-up updates on D_expert, then 3,000 online steps with one update each: 15.4–16.3 min on
-# one core (load ≈ 2). Measured (RESULTS session 4, 200 test episodes, seeds 0/1/2): 82.0 / 81.0 /
-# 81.5%, below BC checkpoints of this recipe (session 3: 84.5 / 79.5 / 84.5%): the online phase is
-# noisy at this budget. Longer online phases (session 2; session 4, also with the step size
-# decayed to 0) were lower still, so the run stops at 3,000 steps.
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–5), in one
+# command: 1,500 DART expert episodes (≈ 27k transitions), 7,000 BC updates, 2,000 critic
+# warm-up updates on D_expert, then 3,000 online steps with one update each: ≈ 16 min on one
+# core (load ≈ 2). Measured (RESULTS session 5, 200 test episodes, seeds 0/1/2): 87.0 / 85.0 /
+# 82.0% (mean 84.7%) with the top-down-only expert below; session 4's expert (L1 grasp
+# ranking, tilted approaches): 82.0 / 81.0 / 81.5%. BC + DAgger from the same BC checkpoints
+# scores as high or higher (RESULTS session 5). Longer online phases (sessions 2 and 4, also
+# with the step size decayed to 0) were lower still, so the run stops at 3,000 steps.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
 expert_episodes: 1_500
+# the expert's goal set from the straight-down approach only: the learner cannot tell which of
+# the 17 tilted approaches the expert chose (RESULTS session 5: held-out BC correlation of the
+# tilt components ≤ 0.1 with them, ≈ 0.4 without); with them the preset scored 84.0 / 77.5%
+expert_tilts_deg: [0.0]
 dart_sigma: 0.1
 dart_push_prob: 0.05
 # BC (7,000 actor steps) first, then the critic joins for the last 2,000 (TD + aux on D_expert)
