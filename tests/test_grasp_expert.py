@@ -153,7 +153,9 @@ def test_cli_json_prints_one_object(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 @pytest.mark.parametrize(("argv", "word"), [(["--split", "val"], "--split"),
-                                             (["--episodes", "0"], "--episodes")])
+                                             (["--episodes", "0"], "--episodes"),
+                                             (["--tilts-deg", "0,x"], "--tilts-deg"),
+                                             (["--tilts-deg", "80"], "--tilts-deg")])
 def test_cli_user_errors(argv: list[str], word: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["expert", *argv]) == 2
     captured = capsys.readouterr()

@@ -33,6 +33,9 @@ def _parser() -> argparse.ArgumentParser:
     expert.add_argument("--noise", type=float, default=0.0,
                         help="DART noise: std of Gaussian noise on executed actions")
     expert.add_argument("--num-points", type=int, default=1024, help="points per observation")
+    expert.add_argument("--tilts-deg", default=None, metavar="T[,T...]",
+                        help="approach tilts of the goal set, degrees (default 0,20,35; 0: only "
+                             "top-down grasps, as the GA-DDPG preset)")
     expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     collect = sub.add_parser("collect", help="write expert demonstrations to a .npz dataset")
     collect.add_argument("--episodes", type=int, default=100, help="episodes to run (≥ 1)")
@@ -114,10 +117,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "collect":
         return _collect(args)
 
-    from tdrl.envs.grasp.expert import run_expert_episodes  # imports pybullet: only when used
+    from tdrl.envs.grasp.expert import (  # imports pybullet: only when used
+        ExpertConfig,
+        run_expert_episodes,
+    )
 
+    config = ExpertConfig()
+    if args.tilts_deg is not None:
+        try:
+            tilts = tuple(float(t) for t in args.tilts_deg.split(","))
+        except ValueError:
+            return _user_error(f"--tilts-deg takes comma-separated degrees, got {args.tilts_deg!r}")
+        if not all(0.0 <= t < 60.0 for t in tilts):
+            return _user_error(f"--tilts-deg must lie in [0, 60) degrees, got {args.tilts_deg}")
+        config = ExpertConfig(tilts_deg=tilts)
     result = run_expert_episodes(args.split, args.episodes, args.seed, noise=args.noise,
-                                 num_points=args.num_points)
+                                 expert=config, num_points=args.num_points)
     if args.json:
         print(json.dumps(result))
     else:
