@@ -268,12 +268,17 @@ class Config:
         if self.pretrain_critic_updates is not None and self.pretrain_critic_updates < 0:
             raise ConfigError(f"pretrain_critic_updates must be >= 0 (or null: all), got "
                               f"{self.pretrain_critic_updates}")
-        if not self.expert_tilts_deg or not all(0.0 <= t < 60.0 for t in self.expert_tilts_deg):
-            raise ConfigError(f"expert_tilts_deg must list approach tilts in [0, 60) degrees, got "
-                              f"{self.expert_tilts_deg}; pass --expert-tilts-deg 0")
+        try:
+            self.expert_config()
+        except ValueError as e:
+            raise ConfigError(f"expert_tilts_deg: {e}; pass --expert-tilts-deg 0") from None
         for name in ("point_widths", "actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must list positive widths; pass --{name.replace('_', '-')} 64")
+
+    def expert_config(self) -> ExpertConfig:
+        """The expert's settings this config asks for (its goal set's approach tilts)."""
+        return ExpertConfig(tilts_deg=tuple(self.expert_tilts_deg))
 
 
 # ---- the agent ---------------------------------------------------------------------------
@@ -424,7 +429,7 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     raw = env.unwrapped
     if not hasattr(raw, "ee_pose"):
         raise UserError(f"ga_ddpg needs tdrl/PandaGrasp-v0 (an expert), not {cfg.env}; use td3")
-    expert = GraspExpert(env, ExpertConfig(tilts_deg=tuple(cfg.expert_tilts_deg)))
+    expert = GraspExpert(env, cfg.expert_config())
     dart = DartNoise(cfg.dart_sigma, cfg.dart_push_prob)
     agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, device)
     d_expert, d_online = _buffers(cfg, cfg.seed)

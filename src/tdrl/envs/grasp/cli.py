@@ -125,12 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     config = ExpertConfig()
     if args.tilts_deg is not None:
         try:
-            tilts = tuple(float(t) for t in args.tilts_deg.split(","))
-        except ValueError:
-            return _user_error(f"--tilts-deg takes comma-separated degrees, got {args.tilts_deg!r}")
-        if not all(0.0 <= t < 60.0 for t in tilts):
-            return _user_error(f"--tilts-deg must lie in [0, 60) degrees, got {args.tilts_deg}")
-        config = ExpertConfig(tilts_deg=tilts)
+            config = ExpertConfig(tilts_deg=tuple(float(t) for t in args.tilts_deg.split(",")))
+        except ValueError as e:  # not numbers, or out of range
+            return _user_error(f"--tilts-deg {args.tilts_deg!r}: {e}; pass e.g. --tilts-deg 0,20")
     result = run_expert_episodes(args.split, args.episodes, args.seed, noise=args.noise,
                                  expert=config, num_points=args.num_points)
     if args.json:

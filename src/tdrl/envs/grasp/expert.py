@@ -56,6 +56,8 @@ class ExpertConfig:
     """Rays cast at the object to sample its surface (once per episode)."""
 
     def __post_init__(self) -> None:
+        if not self.tilts_deg or not all(0.0 <= t < 60.0 for t in self.tilts_deg):
+            raise ValueError(f"approach tilts must lie in [0, 60) degrees, got {self.tilts_deg}")
         if not 0.0 < self.max_width < 0.08:
             raise ValueError(f"max_width={self.max_width} must lie in (0, 0.08) m")
         if self.standoff <= 0.0 or self.grasp_depth <= 0.0:
