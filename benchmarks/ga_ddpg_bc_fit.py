@@ -5,7 +5,9 @@ dataset's episodes and, every --eval-every updates, compares μ_θ(s) with the e
 on the held-out 10%: the correlation of each component (translation x, y, z, rotation-vector
 x, y, z), the mean |rotation| predicted and labelled, and, on the top-down states whose goal
 needs 15–75° of wrist rotation (far from the ±90° where the twin grasp takes over), how often
-the predicted wrist rotation has the label's sign (0.5 = a coin).
+the predicted wrist rotation has the label's sign (0.5 = a coin). As references it prints how
+the labels' wrist rotation correlates with the goal's yaw, and how often turning onto the
+observed cloud's minor principal axis has the label's sign.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/ga_ddpg_bc_fit.py RUN/expert_dataset.pt
 """
@@ -46,6 +48,15 @@ def wrist_yaw_deg(goal: torch.Tensor) -> np.ndarray:
     return np.degrees(np.arctan2(-y[:, 0], y[:, 1]))
 
 
+def principal_axis_turn_deg(points: torch.Tensor) -> np.ndarray:
+    """Per cloud (B, N, 3): the turn about the EE's z axis, in (−90°, 90°], that brings its
+    closing axis y onto the minor principal axis of the points' xy coordinates."""
+    xy = points[..., :2] - points[..., :2].mean(dim=1, keepdim=True)
+    _, vectors = torch.linalg.eigh(xy.transpose(1, 2) @ xy)  # ascending eigenvalues
+    minor = vectors[..., 0].numpy()
+    return (np.degrees(np.arctan2(-minor[:, 0], minor[:, 1])) + 90.0) % 180.0 - 90.0
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dataset", type=Path, help="an expert_dataset.pt (a ga_ddpg run writes one)")
@@ -68,6 +79,12 @@ def main() -> None:
     mid = (np.abs(yaw) > 15) & (np.abs(yaw) < 75) & (val.goal[:, 2, 2].numpy() > 0.9)
     print(f"{len(train)} training steps, {len(held_out)} held out; "
           f"{int(mid.sum())} held-out top-down states with 15-75° of wrist rotation to go")
+    # references: how the labels follow the goal, and what the cloud's principal axis tells
+    print(f"labels' wrist rotation vs the goal's yaw: correlation "
+          f"{np.corrcoef(labels[:, 5], yaw)[0, 1]:.2f}; sign of the turn onto the cloud's "
+          f"minor axis (in the EE's xy plane) agrees with the label's on "
+          f"{np.mean(np.sign(principal_axis_turn_deg(val.obs.points[mid])) == np.sign(yaw[mid])):.2f}"
+          f" of those states")
     print("updates | L_POSE (m) | corr tx ty tz rx ry rz | |rot| predicted / labelled | "
           "wrist sign agreement")
     start = time.process_time()
