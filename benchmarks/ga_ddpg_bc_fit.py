@@ -10,6 +10,8 @@ the labels' wrist rotation correlates with the goal's yaw, and how often turning
 observed cloud's minor principal axis has the label's sign.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/ga_ddpg_bc_fit.py RUN/expert_dataset.pt
+    # more data: several runs' datasets (different seeds, different episodes), joined
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/ga_ddpg_bc_fit.py RUN1/... RUN2/... RUN3/...
 """
 
 from __future__ import annotations
@@ -59,14 +61,19 @@ def principal_axis_turn_deg(points: torch.Tensor) -> np.ndarray:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("dataset", type=Path, help="an expert_dataset.pt (a ga_ddpg run writes one)")
+    p.add_argument("datasets", type=Path, nargs="+",
+                   help="expert_dataset.pt files (a ga_ddpg run writes one); several are joined "
+                        "in order, so the last one's last episodes are held out")
     p.add_argument("--updates", type=int, default=4_000)
     p.add_argument("--eval-every", type=int, default=1_000)
     p.add_argument("--held-out", type=float, default=0.1, help="share of episodes held out")
     p.add_argument("--seed", type=int, default=0)
     ns = p.parse_args()
     torch.manual_seed(ns.seed)
-    state = ga_ddpg.load_expert_dataset(ns.dataset)
+    states = [ga_ddpg.load_expert_dataset(path) for path in ns.datasets]
+    state = {k: torch.cat([st[k][:int(st["size"])] for st in states])
+             for k in GraspReplay._ARRAYS} | {"size": sum(int(st["size"]) for st in states),
+                                               "pos": 0, "generator": states[0]["generator"]}
     train, held_out = split_by_episode(state, ns.held_out)
     # the preset's encoder, batch and step size (configs/ga_ddpg/tdrl-PandaGrasp-v0.yaml)
     cfg = ga_ddpg.Config(env_kwargs={"num_points": state["points"].shape[1],
