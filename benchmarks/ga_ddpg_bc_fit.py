@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from tdrl.algos import ga_ddpg
+from tdrl.envs.grasp.env import GraspConfig
 from tdrl.grasp_data import GraspReplay
 
 
@@ -79,7 +80,8 @@ def main() -> None:
     cfg = ga_ddpg.Config(env_kwargs={"num_points": state["points"].shape[1],
                                      "include_gripper_points": True},
                          point_widths=(32, 64, 128), batch_size=64, use_rl=False, seed=ns.seed)
-    agent = ga_ddpg.GADDPG(cfg, 0.03, np.deg2rad(15.0))
+    bounds = GraspConfig()  # the env's action bounds, as the env gives them to GA-DDPG
+    agent = ga_ddpg.GADDPG(cfg, bounds.max_translation, np.deg2rad(bounds.max_rotation_deg))
     val = held_out.batch(torch.arange(min(len(held_out), 2_000)))
     labels = val.expert_act.numpy()
     yaw = wrist_yaw_deg(val.goal)
