@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import time
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +79,14 @@ def test_python_api_evaluate_and_load():
     assert spec.name == "q_iteration" and policy(0) in (1, 2)  # down or right from the corner
     metrics = tdrl.evaluate(result.run_dir, episodes=3)
     assert metrics["return_mean"] == 1.0 and metrics["episodes"] == 3
+
+
+def test_progress_past_its_total_shows_no_wrapped_eta(capsys):
+    progress = Progress(100, "online", interactive=False, every_s=0.0)
+    time.sleep(0.01)
+    progress.update(103)  # episodes end past the step budget
+    err = capsys.readouterr().err
+    assert "ETA 00:00:00" in err and "23:59" not in err
 
 
 def test_progress_plain_lines_when_not_a_terminal(capsys):

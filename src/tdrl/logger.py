@@ -127,7 +127,7 @@ class Progress:
     def line(self) -> str:
         elapsed = time.perf_counter() - self.t0
         rate = (self.step - self.step0) / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - self.step) / rate if rate > 0 else float("nan")
+        eta = max(self.total - self.step, 0) / rate if rate > 0 else float("nan")
         parts = [f"[{self.desc}] {self.step}/{self.total} ({100 * self.step / max(self.total, 1):.0f}%)",
                  f"{rate:.0f} steps/s"]
         parts += [f"{k} {v:.3g}" for k, v in self.info.items()]
