@@ -162,3 +162,83 @@ def test_init_checkpoint_starts_from_its_networks(tmp_path) -> None:
                    online=False, init_checkpoint=str(ckpt),
                    dataset=str(tmp_path / "bc" / "expert_dataset.pt"),
                    **{**tiny, "point_widths": (8, 8)})
+
+
+# ---- wrist-turn augmentation ---------------------------------------------------------------
+
+
+def test_batched_rotvec_matches_geometry_also_near_pi() -> None:
+    rng = np.random.default_rng(0)
+    axes = rng.normal(size=(64, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0.0, np.pi, 56), [0.0, 1e-7, 3.0, 3.1, 3.14, 3.1415,
+                                                           np.pi - 1e-6, 2.8]])
+    mats = np.stack([geo.rotvec_to_matrix(a * w) for a, w in zip(angles, axes, strict=True)])
+    got = gd.matrix_to_rotvec(torch.as_tensor(mats)).numpy()
+    for g, m in zip(got, mats, strict=True):  # the same rotation (θ = π has two rotvecs)
+        np.testing.assert_allclose(geo.rotvec_to_matrix(g), m, atol=1e-6)
+    np.testing.assert_allclose(got[:56], angles[:56, None] * axes[:56], atol=1e-6)
+
+
+def test_batched_approach_action_matches_the_experts_label() -> None:
+    rng = np.random.default_rng(1)
+    goals = [_goal((0.004, -0.003, -0.05)), _goal((0.0, 0.0, -0.2)), _goal((0.0, 0.0, 0.02)),
+             _goal((0.03, 0.0, -0.04), tilt_deg=30.0), _goal((0.0, 0.0, -0.03), tilt_deg=5.0)]
+    for _ in range(40):  # random poses in and around the corridor
+        g = np.eye(4)
+        g[:3, :3] = geo.rotvec_to_matrix(rng.normal(scale=0.8, size=3))
+        g[:3, 3] = rng.normal(scale=0.06, size=3)
+        goals.append(g)
+    want = np.stack([geo.delta_to_action(approach_target(g, CFG), MAX_T, MAX_R) for g in goals])
+    got = gd.approach_action(torch.as_tensor(np.stack(goals)), CFG, MAX_T, MAX_R).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def _turn_batch(n: int = 32) -> GraspBatch:
+    g = torch.Generator().manual_seed(3)
+    cps = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
+    obs = PointObs(0.1 * torch.randn(n, 20, 3, generator=g), torch.rand(n, 1, generator=g),
+                   cps.expand(n, 6, 3))
+    goal = torch.as_tensor(np.stack([_goal((0.0, 0.0, -0.12), tilt_deg=float(a))
+                                     for a in np.linspace(0, 20, n)]), dtype=torch.float32)
+    labelled = (torch.arange(n) % 4 != 0).float()  # every 4th row has no expert label
+    return GraspBatch(obs, torch.zeros(n, 6), torch.zeros(n), obs, torch.zeros(n),
+                      torch.rand(n, 6, generator=g), labelled, goal, torch.ones(n))
+
+
+def test_wrist_turn_keeps_cloud_and_goal_together_and_relabels_only_turned_rows() -> None:
+    torch.manual_seed(0)
+    b = _turn_batch()
+    cps = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
+    out = gd.turn_about_wrist(b, math.pi, 1.0, CFG, MAX_T, MAX_R, cps)
+    turned = (out.obs.points - b.obs.points).abs().amax(dim=(1, 2)) > 1e-6
+    assert turned.sum() == 24 and not turned[::4].any()  # all labelled rows, none other
+    assert torch.equal(out.expert_act[::4], b.expert_act[::4])
+    assert torch.equal(out.obs.gripper_points, b.obs.gripper_points)  # fixed to the hand
+    assert torch.equal(out.next_obs.points, b.next_obs.points) and torch.equal(out.act, b.act)
+    for i in np.flatnonzero(turned.numpy()):
+        # the cloud seen from the grasp is unchanged: up to the twin's π turn about its z axis
+        in_grasp_before = geo.transform_points(geo.invert(b.goal[i].double().numpy()),
+                                               b.obs.points[i].double().numpy())
+        in_grasp_after = geo.transform_points(geo.invert(out.goal[i].double().numpy()),
+                                              out.obs.points[i].double().numpy())
+        flipped = in_grasp_before * [-1.0, -1.0, 1.0]
+        assert min(np.abs(in_grasp_after - in_grasp_before).max(),
+                   np.abs(in_grasp_after - flipped).max()) < 1e-5
+        # the kept goal needs at most a quarter turn of the wrist, and its label heads for it
+        yaw = math.degrees(abs(math.atan2(-out.goal[i, 0, 1], out.goal[i, 1, 1])))
+        assert yaw <= 90.0 + 1e-3
+        want = geo.delta_to_action(approach_target(out.goal[i].double().numpy(), CFG), MAX_T, MAX_R)
+        np.testing.assert_allclose(out.expert_act[i].numpy(), want, atol=1e-5)
+
+
+def test_wrist_turn_share_zero_or_angle_zero_changes_nothing_and_config_checks() -> None:
+    b = _turn_batch()
+    cps = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
+    for angle, share in ((math.pi, 0.0), (0.0, 1.0)):
+        out = gd.turn_about_wrist(b, angle, share, CFG, MAX_T, MAX_R, cps)
+        assert torch.allclose(out.obs.points, b.obs.points) and torch.allclose(out.goal, b.goal)
+    with pytest.raises(gd.ConfigError, match="wrist_turn_deg"):
+        gd.Config(wrist_turn_deg=-5.0)
+    with pytest.raises(gd.ConfigError, match="wrist_turn_share"):
+        gd.Config(wrist_turn_share=1.5)

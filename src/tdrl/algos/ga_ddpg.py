@@ -85,6 +85,83 @@ def action_to_pose(act: torch.Tensor, max_translation: float, max_rotation: floa
     return rotvec_to_matrix(act[:, 3:] * max_rotation), act[:, :3] * max_translation
 
 
+def matrix_to_rotvec(rot: torch.Tensor) -> torch.Tensor:
+    """Rotation vector θ·axis (B, 3) of rotation matrices (B, 3, 3), θ in [0, π]. The axis
+    comes from the antisymmetric part, or near θ = π (where that part vanishes) from the
+    symmetric one, R + Rᵀ − 2 cos θ I = 2 (1 − cos θ) axis axisᵀ."""
+    cos = ((rot.diagonal(dim1=1, dim2=2).sum(dim=1) - 1.0) / 2.0).clamp(-1.0, 1.0)
+    theta = torch.acos(cos)
+    sin_axis = 0.5 * torch.stack([rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0],
+                                  rot[:, 1, 0] - rot[:, 0, 1]], dim=1)  # sin θ · axis
+    sin = torch.sin(theta)
+    general = sin_axis * torch.where(sin > 1e-6, theta / sin.clamp_min(1e-6),
+                                     1.0 + theta * theta / 6.0)[:, None]
+    sym = 0.5 * (rot + rot.transpose(1, 2)) - cos[:, None, None] * torch.eye(
+        3, dtype=rot.dtype, device=rot.device)  # (1 − cos θ) axis axisᵀ
+    column = sym.diagonal(dim1=1, dim2=2).argmax(dim=1)
+    axis = F.normalize(sym[torch.arange(len(rot), device=rot.device), :, column], dim=1)
+    axis = axis * torch.where((axis * sin_axis).sum(dim=1) < 0.0, -1.0, 1.0)[:, None]
+    return torch.where((cos < -0.9)[:, None], axis * theta[:, None], general)
+
+
+def approach_action(goal: torch.Tensor, expert: ExpertConfig, max_translation: float,
+                    max_rotation: float) -> torch.Tensor:
+    """The goal-directed action label (B, 6) towards goals g = T_ee⁻¹ T_grasp (B, 4, 4): the
+    batched `expert.approach_target` (into the grasp inside its approach corridor, else onto
+    the approach axis at the EE's own depth, oriented like the grasp) scaled into [-1, 1] as
+    `geometry.delta_to_action` does (translation and rotation shrunk together)."""
+    rot, t = goal[:, :3, :3], goal[:, :3, 3]
+    ee_in_grasp = -(rot.transpose(1, 2) @ t[:, :, None])[:, :, 0]  # the EE seen from the grasp
+    lateral, along = ee_in_grasp[:, :2].norm(dim=1), ee_in_grasp[:, 2]
+    angle = matrix_to_rotvec(rot).norm(dim=1)
+    corridor = ((lateral < expert.corridor_radius)
+                & (angle < np.deg2rad(expert.corridor_angle_deg))
+                & (along > -expert.standoff - 0.03) & (along < 0.01))
+    depth = along.clamp(-expert.standoff, 0.0)
+    t_target = torch.where(corridor[:, None], t, t + rot[:, :, 2] * depth[:, None])
+    raw = torch.cat([t_target / max_translation, matrix_to_rotvec(rot) / max_rotation], dim=1)
+    return raw / raw.abs().amax(dim=1, keepdim=True).clamp_min(1.0)
+
+
+def control_point_rms_from_ee(goal: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """RMS distance (B,) of the control points (P, 3) at the EE and at goals (B, 4, 4): the
+    expert's nearness (`geometry.control_point_rms`)."""
+    at_goal = points @ goal[:, :3, :3].transpose(1, 2) + goal[:, None, :3, 3]
+    return (at_goal - points).square().sum(dim=2).mean(dim=1).sqrt()
+
+
+def turn_about_wrist(b: GraspBatch, max_angle: float, share: float, expert: ExpertConfig,
+                     max_translation: float, max_rotation: float, points: torch.Tensor
+                     ) -> GraspBatch:
+    """The batch as if the wrist had been turned about the EE's z axis before each state:
+    on a random `share` of the rows with an expert goal, by φ ~ U(−max_angle, max_angle).
+
+    The object cloud turns by R_z(φ) in the EE frame and so does the goal, g' = R_z(φ) g; of
+    g' and its finger-swapped twin g' R_z(π) the one the expert would pick (nearer by
+    control-point RMS) is kept, and the action label becomes `approach_action` towards it.
+    A wrist turn is a state the robot can be in (the cloud is accumulated in the world frame,
+    so it only rotates), and the labelled rotation then covers every turn of the wrist, not
+    just the few the expert's own paths pass through: behaviour cloning alone learns where
+    to move but not which way to turn (benchmarks/RESULTS_ga_ddpg.md, session 5). The
+    executed action, reward and s' are left alone: this batch serves the actor step only.
+    """
+    n = len(b.act)
+    turned = (b.has_expert * b.has_goal > 0.0) & (torch.rand(n, device=b.act.device) < share)
+    phi = torch.where(turned, (2.0 * torch.rand(n, device=b.act.device) - 1.0) * max_angle, 0.0)
+    cos, sin, zero, one = phi.cos(), phi.sin(), torch.zeros_like(phi), torch.ones_like(phi)
+    rz = torch.stack([cos, -sin, zero, zero, sin, cos, zero, zero, zero, zero, one, zero,
+                      zero, zero, zero, one], dim=1).view(n, 4, 4)
+    goal = rz @ b.goal
+    twin = goal * torch.tensor([-1.0, -1.0, 1.0, 1.0], device=goal.device)  # g' R_z(π)
+    nearer_twin = (control_point_rms_from_ee(twin, points)
+                   < control_point_rms_from_ee(goal, points)) & turned
+    goal = torch.where(nearer_twin[:, None, None], twin, goal)
+    label = approach_action(goal, expert, max_translation, max_rotation)
+    obs = b.obs._replace(points=b.obs.points @ rz[:, :3, :3].transpose(1, 2))
+    return b._replace(obs=obs, goal=goal,  # rows not turned: φ = 0, g' = g
+                      expert_act=torch.where(turned[:, None], label, b.expert_act))
+
+
 def goal_to_pose(goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Goal-head output (B, 9) = (t, 6D rotation) → (R, t)."""
     return rot6d_to_matrix(goal[:, 3:]), goal[:, :3]
@@ -180,6 +257,12 @@ class Config:
     """Goal = final EE pose of a successful episode where no expert goal label exists."""
     use_rl: bool = True
     """TD3 critic and the λ(−Q) actor term (false: behaviour cloning only)."""
+    wrist_turn_deg: float = 0.0
+    """Augment the actor's batches with wrist turns up to ± this many degrees about the EE's
+    z axis (`turn_about_wrist`: cloud and goal turned, the action label recomputed as the
+    goal-directed `approach` label); 0 turns nothing."""
+    wrist_turn_share: float = 0.5
+    """Share of the expert-labelled rows of each actor batch that wrist_turn_deg turns."""
     actor_aux: bool = True
     """Goal-auxiliary loss on the actor's head."""
     critic_aux: bool = True
@@ -253,9 +336,13 @@ class Config:
         if "split" in self.env_kwargs:
             raise ConfigError("put the split in train_split / eval_split, not env_kwargs; "
                               "pass --train-split train --eval-split test")
-        for name in ("expert_drive_prob", "online_fraction", "lam", "pretrain_lam", "gamma"):
+        for name in ("expert_drive_prob", "online_fraction", "lam", "pretrain_lam", "gamma",
+                     "wrist_turn_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.wrist_turn_deg <= 180.0:
+            raise ConfigError(f"wrist_turn_deg must be in [0, 180] degrees, got "
+                              f"{self.wrist_turn_deg}; pass --wrist-turn-deg 90")
         if not 0.0 <= self.rho < 1.0:
             raise ConfigError(f"rho must be in [0, 1), got {self.rho}; pass --rho 0.995")
         if self.expert_episodes < 1 and self.dataset is None:
@@ -304,6 +391,7 @@ class GADDPG:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr)
         self.control_points = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32,
                                               device=device)
+        self.expert_cfg = cfg.expert_config()
         self.n_updates = 0
 
     def scale_lr(self, factor: float) -> None:
@@ -342,6 +430,9 @@ class GADDPG:
                 "debug/q1_mean": q[0].detach().mean(), "debug/y_mean": y.mean()}
 
     def actor_step(self, b: GraspBatch, lam: float) -> dict[str, torch.Tensor]:
+        if self.cfg.wrist_turn_deg > 0.0:
+            b = turn_about_wrist(b, np.deg2rad(self.cfg.wrist_turn_deg), self.cfg.wrist_turn_share,
+                                 self.expert_cfg, self.max_t, self.max_r, self.control_points)
         act, goal_pred = self.actor.act_and_goal(b.obs)
         l_bc = self.bc_loss(act, b)
         l_aux = self.goal_loss(goal_pred, b) if self.cfg.actor_aux else torch.zeros(())
