@@ -242,3 +242,22 @@ def test_wrist_turn_share_zero_or_angle_zero_changes_nothing_and_config_checks()
         gd.Config(wrist_turn_deg=-5.0)
     with pytest.raises(gd.ConfigError, match="wrist_turn_share"):
         gd.Config(wrist_turn_share=1.5)
+
+
+def test_act_with_target_deploys_the_polyak_averaged_actor() -> None:
+    agent = _agent()
+    with torch.no_grad():  # a target that differs from the online actor
+        for p in agent.actor_targ.parameters():
+            p.add_(0.1)
+    obs = {"points": 0.1 * np.ones((10, 3), np.float32), "time_left": np.ones(1, np.float32),
+           "gripper_points": geo.gripper_control_points().astype(np.float32)}
+    online, target = agent.policy()(obs), agent.policy(target=True)(obs)
+    assert not np.allclose(online, target)
+    for flag, want in ((False, online), (True, target)):
+        cfg = dict(point_widths=[8, 16], actor_hidden=[16], act_with_target=flag)
+        payload = {"config": cfg, "state": {"agent": agent.state_dict()}}
+        np.testing.assert_allclose(gd.load_policy(payload)(obs), want, atol=1e-6)
+    # runs saved before the switch existed deploy μ_θ
+    payload = {"config": dict(point_widths=[8, 16], actor_hidden=[16]),
+               "state": {"agent": agent.state_dict()}}
+    np.testing.assert_allclose(gd.load_policy(payload)(obs), online, atol=1e-6)

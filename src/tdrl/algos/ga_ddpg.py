@@ -257,6 +257,11 @@ class Config:
     """Goal = final EE pose of a successful episode where no expert goal label exists."""
     use_rl: bool = True
     """TD3 critic and the λ(−Q) actor term (false: behaviour cloning only)."""
+    act_with_target: bool = False
+    """Deploy the target actor μ_θtarg, the Polyak average of μ_θ (ρ per actor step), as the
+    policy: evaluation, `tdrl eval`, videos and exported runs. μ_θ itself still drives the
+    learner's online episodes (with exploration noise). Averaging smooths the swings of the
+    last updates (RESULTS session 6)."""
     wrist_turn_deg: float = 0.0
     """Augment the actor's batches with wrist turns up to ± this many degrees about the EE's
     z axis (`turn_about_wrist`: cloud and goal turned, the action label recomputed as the
@@ -471,10 +476,13 @@ class GADDPG:
             polyak_update(self.critic_targ, self.critic, self.cfg.rho)
         return info
 
-    def policy(self, noise: float = 0.0) -> Policy:
+    def policy(self, noise: float = 0.0, target: bool = False) -> Policy:
+        """a = μ_θ(s) (+ N(0, noise²), clipped) for one observation; target=True: μ_θtarg."""
+        actor = self.actor_targ if target else self.actor
+
         def act(obs: dict[str, np.ndarray]) -> np.ndarray:
             with torch.no_grad():
-                a = self.actor(obs_to_tensors(obs, self.control_points.device))[0]
+                a = actor(obs_to_tensors(obs, self.control_points.device))[0]
                 if noise > 0.0:
                     a = (a + noise * torch.randn_like(a)).clamp(-1.0, 1.0)
             return a.cpu().numpy()
@@ -649,18 +657,19 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
 
 
 def _evaluate(cfg: Config, agent: GADDPG, episodes: int) -> dict[str, float]:
-    result = evaluate_policy(make_eval_env(cfg, **cfg.env_kwargs), agent.policy(), episodes,
-                             seed=cfg.seed)
+    result = evaluate_policy(make_eval_env(cfg, **cfg.env_kwargs),
+                             agent.policy(target=cfg.act_with_target), episodes, seed=cfg.seed)
     return {"eval/return_mean": result["return_mean"], "eval/return_std": result["return_std"],
             "eval/success_rate": result["success_rate"],
             "eval/success_stderr": result["success_stderr"]}
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """Deterministic μ_θ(s) for one observation dict."""
+    """Deterministic μ_θ(s) (μ_θtarg(s) with act_with_target) for one observation dict."""
     cfg = payload["config"]
     actor = GraspActor(tuple(cfg["point_widths"]), tuple(cfg["actor_hidden"]))
-    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    weights = "actor_targ" if cfg.get("act_with_target", False) else "actor"
+    actor.load_state_dict(payload["state"]["agent"][weights])
     actor.to(device).eval()
 
     def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
