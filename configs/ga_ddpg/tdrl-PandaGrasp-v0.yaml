@@ -1,17 +1,19 @@
 # GA-DDPG on tdrl/PandaGrasp-v0. Losses, γ = 0.95, expert-driven share 0.5, DART, DAgger and
 # hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
-# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–5), in one
-# command: 1,500 DART expert episodes (≈ 27k transitions), 7,000 BC updates, 2,000 critic
-# warm-up updates on D_expert, then 3,000 online steps with one update each: ≈ 16 min on one
-# core (load ≈ 2). Measured (RESULTS session 5, 200 test episodes, seeds 0/1/2): 87.0 / 85.0 /
-# 82.0% (mean 84.7%) with the top-down-only expert below; session 4's expert (L1 grasp
-# ranking, tilted approaches): 82.0 / 81.0 / 81.5%. BC + DAgger from the same BC checkpoints
-# scores as high or higher (RESULTS session 5). Longer online phases (sessions 2 and 4, also
-# with the step size decayed to 0) were lower still, so the run stops at 3,000 steps.
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–6), in one
+# command: 4,500 DART expert episodes (≈ 80k transitions, ≈ 19 min), 7,000 BC updates, 2,000
+# critic warm-up updates on D_expert, then 3,000 online steps with one update each (≈ 9 min):
+# ≈ 28 min on one core (load 2–3). Measured (RESULTS session 6, 200 test episodes, seeds
+# 0/1/2): 88.5 / 86.5 / 88.0% (mean 87.7%); session 5's preset (1,500 episodes, TD3's policy
+# delay, μ_θ deployed): 87.0 / 85.0 / 82.0%. BC + DAgger from the same BC checkpoints scores as
+# high (RESULTS session 6). Longer online phases (sessions 2 and 4, also with the step size
+# decayed to 0) were lower, so the run stops at 3,000 steps.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
-expert_episodes: 1_500
+# 4,500 expert episodes (≈ 19 min of the run): 3× the data is what teaches BC the wrist turn
+# best (RESULTS sessions 5 and 6); 1,500 scored 2–3 points lower in every row
+expert_episodes: 4_500
 # the expert's goal set from the straight-down approach only: the learner cannot tell which of
 # the 17 tilted approaches the expert chose (RESULTS session 5: held-out BC correlation of the
 # tilt components ≤ 0.1 with them, ≈ 0.4 without); with them the preset scored 84.0 / 77.5%
@@ -41,6 +43,12 @@ critic_lr: 3.0e-4
 point_widths: [32, 64, 128]
 batch_size: 64
 updates_per_step: 1.0
+# one actor step per critic step: with λ = 0.02 the actor's step is nearly all BC, and TD3's
+# delay of 2 halved the BC steps of the online phase (RESULTS session 6)
+policy_delay: 1
+# deploy the Polyak-averaged actor μ_θtarg: +3 points over μ_θ for this preset's last
+# online updates (RESULTS session 6)
+act_with_target: true
 eval_episodes: 200
 eval_every: 0
 checkpoint_every: 1_000

@@ -7,12 +7,15 @@ train_split: train
 eval_split: test
 seed: 0
 total_steps: 3000
-expert_episodes: 3000
+expert_episodes: 4500
 dataset: null
 init_checkpoint: null
+expert_tilts_deg:
+- 0.0
 dart_sigma: 0.1
 dart_push_prob: 0.05
-pretrain_updates: 2000
+pretrain_updates: 9000
+pretrain_critic_updates: 2000
 pretrain_lam: 0.0
 online: true
 expert_drive_prob: 0.5
@@ -20,6 +23,9 @@ dagger: true
 dagger_label: approach
 hindsight: true
 use_rl: true
+act_with_target: true
+wrist_turn_deg: 0.0
+wrist_turn_share: 0.5
 actor_aux: false
 critic_aux: true
 online_fraction: 0.5
@@ -29,6 +35,7 @@ gamma: 0.95
 rho: 0.995
 actor_lr: 0.0003
 critic_lr: 0.0003
+online_lr_decay: false
 point_widths:
 - 32
 - 64
@@ -41,7 +48,7 @@ critic_fusion: early
 action_noise: 0.1
 target_noise: 0.2
 noise_clip: 0.5
-policy_delay: 2
+policy_delay: 1
 batch_size: 64
 updates_per_step: 1.0
 expert_buffer_size: 100000
@@ -49,8 +56,8 @@ online_buffer_size: 100000
 checkpoint_buffers: false
 device: cpu
 num_envs: 1
-eval_episodes: 0
-eval_every: 5000
+eval_episodes: 200
+eval_every: 0
 log_every: 500
 checkpoint_every: 1000
 threads: 1
