@@ -274,12 +274,14 @@ def test_one_short_training_run_end_to_end(tmp_path) -> None:
     assert payload["state"]["d_online"]["size"] >= 40
     assert payload["state"]["counters"]["online_episodes"] >= 4  # horizon 10
     assert payload["state"]["d_expert"]["size"] > 0
-    # save/load: the stored policy gives the live actor's action
+    # save/load: the stored policy gives the deployed actor's action (the preset deploys the
+    # Polyak-averaged μ_θtarg)
     policy = gd.load_policy(payload)
     obs = {"points": np.zeros((32, 3), np.float32), "time_left": np.ones(1, np.float32),
            "gripper_points": geo.gripper_control_points().astype(np.float32)}
     actor = gd.GraspActor((8, 16), (16,))
-    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    deployed = "actor_targ" if payload["config"]["act_with_target"] else "actor"
+    actor.load_state_dict(payload["state"]["agent"][deployed])
     from tdrl.grasp_data import obs_to_tensors
 
     np.testing.assert_allclose(policy(obs), actor(obs_to_tensors(obs))[0].detach().numpy())
