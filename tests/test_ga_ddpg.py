@@ -382,3 +382,27 @@ def test_online_lr_decay_is_linear_in_the_online_step(tmp_path) -> None:
     agent = torch.load(last, weights_only=True)["state"]["agent"]
     assert agent["actor_opt"]["param_groups"][0]["lr"] == pytest.approx(4e-4 * (1 - 25 / 40))
     assert agent["critic_opt"]["param_groups"][0]["lr"] == pytest.approx(2e-4 * (1 - 25 / 40))
+
+
+def test_model_selection_rounds_leave_training_alone_and_pick_the_deployed_actor(
+        tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    plain = tdrl.train("ga_ddpg", run_dir=tmp_path / "a", progress=False, verbose=False,
+                       **{**TINY, "total_steps": 30})
+    picked = tdrl.train("ga_ddpg", run_dir=tmp_path / "b", progress=False, verbose=False,
+                        **{**TINY, "total_steps": 30, "select_episodes": 1, "select_every": 10,
+                           "select_from": 10})
+    assert plain.summary["steps"] == picked.summary["steps"]
+    assert 10 <= picked.summary["deployed_step"] <= picked.summary["steps"]
+
+    def agent(run: str) -> dict:
+        last = sorted((tmp_path / run / "checkpoints").glob("*.pt"))[-1]
+        return torch.load(last, weights_only=True)["state"]["agent"]
+    a, b = agent("a"), agent("b")
+    # validation episodes use their own env and seeds: the training is the same update for update
+    for k in a["actor"]:
+        assert torch.equal(a["actor"][k], b["actor"][k]), k
+    assert "actor_deploy" not in a and "actor_deploy" in b
+    assert "select/success_rate" in (tmp_path / "b" / "metrics.csv").read_text()  # logged

@@ -261,3 +261,42 @@ def test_act_with_target_deploys_the_polyak_averaged_actor() -> None:
     payload = {"config": dict(point_widths=[8, 16], actor_hidden=[16]),
                "state": {"agent": agent.state_dict()}}
     np.testing.assert_allclose(gd.load_policy(payload)(obs), online, atol=1e-6)
+
+
+def test_model_selection_keeps_the_best_validation_actor_and_deploys_it() -> None:
+    agent = _agent(act_with_target=True)
+    obs = {"points": 0.1 * np.ones((10, 3), np.float32), "time_left": np.ones(1, np.float32),
+           "gripper_points": geo.gripper_control_points().astype(np.float32)}
+    assert agent.deployed() is agent.actor_targ  # nothing selected yet: the candidate
+
+    def shift(by: float) -> None:
+        with torch.no_grad():
+            for p in agent.actor_targ.parameters():
+                p.add_(by)
+    assert agent.keep_if_best(0.80, 3000)
+    first = agent.policy(actor=agent.deployed())(obs)
+    shift(0.1)
+    assert not agent.keep_if_best(0.70, 6000)  # worse: the copy stays what it was
+    np.testing.assert_allclose(agent.policy(actor=agent.deployed())(obs), first, atol=1e-6)
+    assert not np.allclose(agent.policy(target=True)(obs), first)
+    assert agent.keep_if_best(0.80, 9000)  # a tie goes to the later actor
+    assert (agent.deploy_score, agent.deploy_step) == (0.80, 9000)
+    kept = agent.policy(target=True)(obs)
+    shift(0.1)  # later updates do not move the kept copy
+    np.testing.assert_allclose(agent.policy(actor=agent.deployed())(obs), kept, atol=1e-6)
+    # checkpoints carry it, and a loaded run deploys it
+    state = agent.state_dict()
+    other = _agent(act_with_target=True)
+    other.load_state_dict(state)
+    np.testing.assert_allclose(other.policy(actor=other.deployed())(obs), kept, atol=1e-6)
+    assert (other.deploy_score, other.deploy_step) == (0.80, 9000)
+    payload = {"config": dict(point_widths=[8, 16], actor_hidden=[16], act_with_target=True),
+               "state": {"agent": state}}
+    np.testing.assert_allclose(gd.load_policy(payload)(obs), kept, atol=1e-6)
+
+
+def test_model_selection_must_not_use_the_held_out_split() -> None:
+    with pytest.raises(gd.ConfigError, match="select_split"):
+        gd.Config(select_episodes=10, select_split="test", eval_split="test")
+    with pytest.raises(gd.ConfigError, match="select_every"):
+        gd.Config(select_episodes=10, select_every=0)

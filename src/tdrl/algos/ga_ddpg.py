@@ -262,6 +262,18 @@ class Config:
     policy: evaluation, `tdrl eval`, videos and exported runs. μ_θ itself still drives the
     learner's online episodes (with exploration noise). Averaging smooths the swings of the
     last updates (RESULTS session 6)."""
+    select_episodes: int = 0
+    """Model selection on validation episodes: from select_from online steps on, every
+    select_every steps (and at the end), the deployed actor (μ_θtarg with act_with_target, else
+    μ_θ) plays this many episodes on select_split, and the best-scoring one is kept as the
+    run's deployed policy (evaluation, `tdrl eval`, videos, export). 0: the last actor."""
+    select_split: str = "train"
+    """Object split of the validation episodes: the training objects (held-out test objects
+    must not pick the policy), with reset seeds apart from the training episodes'."""
+    select_every: int = 3_000
+    """Online env steps between validation rounds (at the next episode end)."""
+    select_from: int = 0
+    """First online env step of a validation round."""
     wrist_turn_deg: float = 0.0
     """Augment the actor's batches with wrist turns up to ± this many degrees about the EE's
     z axis (`turn_about_wrist`: cloud and goal turned, the action label recomputed as the
@@ -352,6 +364,12 @@ class Config:
             raise ConfigError(f"rho must be in [0, 1), got {self.rho}; pass --rho 0.995")
         if self.expert_episodes < 1 and self.dataset is None:
             raise ConfigError("D_expert would be empty; pass --expert-episodes N or --dataset FILE")
+        if self.select_episodes < 0 or self.select_every < 1 or self.select_from < 0:
+            raise ConfigError("select_episodes and select_from must be >= 0 and select_every >= "
+                              "1; pass --select-episodes 200 --select-every 3000")
+        if self.select_episodes and self.select_split == self.eval_split:
+            raise ConfigError(f"select_split '{self.select_split}' is the evaluation split: the "
+                              f"held-out objects would pick the policy; pass --select-split train")
         for name in ("batch_size", "expert_buffer_size", "online_buffer_size", "policy_delay"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -398,6 +416,10 @@ class GADDPG:
                                               device=device)
         self.expert_cfg = cfg.expert_config()
         self.n_updates = 0
+        # model selection (select_episodes): the best validation-scored copy of the deployed
+        # actor so far, its success rate and the online step it was taken at
+        self.actor_deploy: GraspActor | None = None
+        self.deploy_score, self.deploy_step = -1.0, -1
 
     def scale_lr(self, factor: float) -> None:
         """Step sizes := factor · (actor_lr, critic_lr) (the online schedule)."""
@@ -476,9 +498,29 @@ class GADDPG:
             polyak_update(self.critic_targ, self.critic, self.cfg.rho)
         return info
 
-    def policy(self, noise: float = 0.0, target: bool = False) -> Policy:
-        """a = μ_θ(s) (+ N(0, noise²), clipped) for one observation; target=True: μ_θtarg."""
-        actor = self.actor_targ if target else self.actor
+    def candidate(self) -> GraspActor:
+        """The actor a run would deploy now: μ_θtarg with act_with_target, else μ_θ."""
+        return self.actor_targ if self.cfg.act_with_target else self.actor
+
+    def deployed(self) -> GraspActor:
+        """The run's policy: the validation-selected actor where model selection kept one."""
+        return self.candidate() if self.actor_deploy is None else self.actor_deploy
+
+    def keep_if_best(self, score: float, step: int) -> bool:
+        """Model selection: keep a frozen copy of the candidate when its validation score is at
+        least the best so far (a tie goes to the later, longer-trained actor)."""
+        if score < self.deploy_score:
+            return False
+        self.actor_deploy = frozen_copy(self.candidate())
+        self.deploy_score, self.deploy_step = float(score), int(step)
+        return True
+
+    def policy(self, noise: float = 0.0, target: bool = False,
+               actor: GraspActor | None = None) -> Policy:
+        """a = μ_θ(s) (+ N(0, noise²), clipped) for one observation; target=True: μ_θtarg;
+        `actor`: that one (e.g. `deployed()`)."""
+        if actor is None:
+            actor = self.actor_targ if target else self.actor
 
         def act(obs: dict[str, np.ndarray]) -> np.ndarray:
             with torch.no_grad():
@@ -491,13 +533,22 @@ class GADDPG:
     _MODULES = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
 
     def state_dict(self) -> dict[str, Any]:
-        return {**{k: getattr(self, k).state_dict() for k in self._MODULES},
-                "n_updates": self.n_updates}
+        state = {**{k: getattr(self, k).state_dict() for k in self._MODULES},
+                 "n_updates": self.n_updates}
+        if self.actor_deploy is not None:
+            state |= {"actor_deploy": self.actor_deploy.state_dict(),
+                      "deploy_score": self.deploy_score, "deploy_step": self.deploy_step}
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for k in self._MODULES:
             getattr(self, k).load_state_dict(state[k])
         self.n_updates = int(state["n_updates"])
+        if "actor_deploy" in state:
+            self.actor_deploy = frozen_copy(self.actor)
+            self.actor_deploy.load_state_dict(state["actor_deploy"])
+            self.deploy_score = float(state["deploy_score"])
+            self.deploy_step = int(state["deploy_step"])
 
     def load_networks(self, state: dict[str, Any]) -> None:
         """Actor, critic and targets from an agent state; optimisers and counters stay fresh."""
@@ -606,6 +657,15 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                  if cfg.eval_every and cfg.eval_episodes else 0)
     stats: dict[str, list[float]] = {"train/episode_return": [], "train/episode_length": [],
                                      "train/learner_success": [], "train/expert_success": []}
+
+    def next_round(after: int) -> int:
+        """The first validation round (select_from + k · select_every) after step `after`."""
+        if after < cfg.select_from:
+            return cfg.select_from
+        return cfg.select_from + ((after - cfg.select_from) // cfg.select_every + 1) * cfg.select_every
+
+    # rounds due before a checkpoint ran before it was saved, so a resume goes on from the last
+    next_select = next_round(counters.get("selected_at", -1))
     t0, step0 = time.perf_counter(), step
     info = {}
     while step < cfg.total_steps:
@@ -640,36 +700,64 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
         if next_eval and step >= next_eval:
             next_eval += cfg.eval_every
             run.log(step, _evaluate(cfg, agent, cfg.eval_episodes))
+        if cfg.select_episodes and step >= next_select:
+            next_select = next_round(step)
+            run.log(step, _select(cfg, agent, step))
+            counters["selected_at"] = step
         if next_ckpt and step >= next_ckpt:
             next_ckpt += cfg.checkpoint_every
             run.save_checkpoint(step, state())
     progress.close()
     env.close()
+    if cfg.select_episodes and step >= cfg.select_from and counters.get("selected_at") != step:
+        run.log(step, _select(cfg, agent, step))  # the final actor is a candidate too
+        counters["selected_at"] = step
     run.save_checkpoint(step, state())
     summary: dict[str, Any] = {"steps": step, "updates": agent.n_updates}
     if counters["expert_episodes"]:  # none when D_expert was loaded from `dataset`
         summary["expert_success"] = counters["expert_successes"] / counters["expert_episodes"]
+    if agent.actor_deploy is not None:
+        summary |= {"deployed_step": agent.deploy_step, "deployed_select": agent.deploy_score}
     if cfg.eval_episodes:
-        result = _evaluate(cfg, agent, cfg.eval_episodes)
+        result = _evaluate(cfg, agent, cfg.eval_episodes, agent.deployed())
         run.log(step, result)
         summary |= result
     return summary
 
 
-def _evaluate(cfg: Config, agent: GADDPG, episodes: int) -> dict[str, float]:
+def _select(cfg: Config, agent: GADDPG, step: int) -> dict[str, float]:
+    """One validation round of model selection: the candidate actor on select_split (the same
+    episodes, evaluation seed 0, in every round and every run), kept if it scores best."""
+    env = make_eval_env(cfg, split=cfg.select_split, **cfg.env_kwargs)
+    result = evaluate_policy(env, agent.policy(actor=agent.candidate()), cfg.select_episodes,
+                             seed=0)
+    agent.keep_if_best(result["success_rate"], step)
+    return {"select/success_rate": result["success_rate"],
+            "select/best_success_rate": agent.deploy_score, "select/best_step": agent.deploy_step}
+
+
+def _evaluate(cfg: Config, agent: GADDPG, episodes: int,
+              actor: GraspActor | None = None) -> dict[str, float]:
+    """eval_split success of `actor` (default: the current candidate, as periodic evaluation
+    tracks learning)."""
     result = evaluate_policy(make_eval_env(cfg, **cfg.env_kwargs),
-                             agent.policy(target=cfg.act_with_target), episodes, seed=cfg.seed)
+                             agent.policy(actor=actor or agent.candidate()), episodes,
+                             seed=cfg.seed)
     return {"eval/return_mean": result["return_mean"], "eval/return_std": result["return_std"],
             "eval/success_rate": result["success_rate"],
             "eval/success_stderr": result["success_stderr"]}
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """Deterministic μ_θ(s) (μ_θtarg(s) with act_with_target) for one observation dict."""
+    """Deterministic μ_θ(s) (μ_θtarg(s) with act_with_target; the selected actor after model
+    selection) for one observation dict."""
     cfg = payload["config"]
     actor = GraspActor(tuple(cfg["point_widths"]), tuple(cfg["actor_hidden"]))
-    weights = "actor_targ" if cfg.get("act_with_target", False) else "actor"
-    actor.load_state_dict(payload["state"]["agent"][weights])
+    state = payload["state"]["agent"]
+    # the validation-selected actor where model selection kept one, else the candidate
+    weights = ("actor_deploy" if "actor_deploy" in state
+               else "actor_targ" if cfg.get("act_with_target", False) else "actor")
+    actor.load_state_dict(state[weights])
     actor.to(device).eval()
 
     def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
