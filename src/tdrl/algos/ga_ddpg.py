@@ -18,7 +18,9 @@ Phases of `train` (one env, episodes seeded from (seed, episode)): (1) collect
 `expert_episodes` DART-perturbed expert episodes into D_expert (or load `dataset`); (2)
 `pretrain_updates` gradient steps on D_expert; (3) online episodes, the expert driving with
 probability `expert_drive_prob`, into D_online, with `updates_per_step` × episode-length updates
-on mixed batches after each episode. Switches give the paper's ablations (docs/ga_ddpg.md).
+on mixed batches after each episode; with `select_episodes`, validation rounds on the
+training objects pick the deployed actor (model selection). Switches give the paper's
+ablations (docs/ga_ddpg.md).
 """
 
 from __future__ import annotations
