@@ -1,14 +1,14 @@
 # GA-DDPG on tdrl/PandaGrasp-v0. Losses, γ = 0.95, expert-driven share 0.5, DART, DAgger and
 # hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
-# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–6), in one
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–7), in one
 # command: 4,500 DART expert episodes (≈ 80k transitions, ≈ 19 min), 7,000 BC updates, 2,000
-# critic warm-up updates on D_expert, then 3,000 online steps with one update each (≈ 9 min):
-# ≈ 28 min on one core (load 2–3). Measured (RESULTS session 6, 200 test episodes, seeds
-# 0/1/2): 88.5 / 86.5 / 88.0% (mean 87.7%); session 5's preset (1,500 episodes, TD3's policy
-# delay, μ_θ deployed): 87.0 / 85.0 / 82.0%. BC + DAgger from the same BC checkpoints scores as
-# high (RESULTS session 6). Longer online phases (sessions 2 and 4, also with the step size
-# decayed to 0) were lower, so the run stops at 3,000 steps.
+# critic warm-up updates on D_expert, then 12,000 noise-free online steps with one update each
+# and validation rounds at 6k / 9k / 12k that pick the deployed actor (≈ 20–29 min): ≈ 40–50 min
+# on one core (load 2–4). Measured (RESULTS session 7, 200 test episodes, seeds 0/1/2): 90.5 /
+# 90.0 / 86.0% (mean 88.8%); session 6's preset (3,000 online steps with noise 0.1, no
+# selection): 88.5 / 86.5 / 88.0%. BC + DAgger from the same BC checkpoints scores higher
+# (92.8%, RESULTS session 7): the critic does not rank actions well enough for −λQ to help.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
 # 4,500 expert episodes (≈ 19 min of the run): 3× the data is what teaches BC the wrist turn
@@ -24,7 +24,7 @@ dart_push_prob: 0.05
 pretrain_updates: 9_000
 pretrain_critic_updates: 2_000
 pretrain_lam: 0.0
-total_steps: 3_000
+total_steps: 12_000
 expert_drive_prob: 0.5
 online_fraction: 0.5
 # λ = 0.2 on raw Q collapsed the policy (RESULTS session 1: 1%); Q-normalised λ = 0.02 is the
@@ -35,6 +35,9 @@ q_norm: true
 # it collapsed BC + DAgger to 2.5%, the goal-directed label gave 86.5% (RESULTS session 2)
 dagger_label: approach
 actor_aux: false
+# no exploration noise on the learner's actions: its episodes are DAgger-labelled anyway, and
+# with noise 0.1 the online phase stopped improving after 3k steps (RESULTS session 7)
+action_noise: 0.0
 critic_aux: true
 gamma: 0.95
 rho: 0.995
@@ -49,6 +52,14 @@ policy_delay: 1
 # deploy the Polyak-averaged actor μ_θtarg: +3 points over μ_θ for this preset's last
 # online updates (RESULTS session 6)
 act_with_target: true
+# model selection: at 6k, 9k and 12k online steps the deployed actor plays 200 validation
+# episodes on the training objects (never the held-out test objects) and the best one is
+# deployed; held-out success swings by 2–5 points between checkpoints 1k steps apart
+# (RESULTS session 7)
+select_episodes: 200
+select_split: train
+select_every: 3_000
+select_from: 6_000
 eval_episodes: 200
 eval_every: 0
 checkpoint_every: 1_000

@@ -6,7 +6,7 @@ env_kwargs:
 train_split: train
 eval_split: test
 seed: 0
-total_steps: 3000
+total_steps: 12000
 expert_episodes: 4500
 dataset: null
 init_checkpoint: null
@@ -24,6 +24,10 @@ dagger_label: approach
 hindsight: true
 use_rl: true
 act_with_target: true
+select_episodes: 200
+select_split: train
+select_every: 3000
+select_from: 6000
 wrist_turn_deg: 0.0
 wrist_turn_share: 0.5
 actor_aux: false
@@ -45,7 +49,7 @@ actor_hidden:
 critic_hidden:
 - 256
 critic_fusion: early
-action_noise: 0.1
+action_noise: 0.0
 target_noise: 0.2
 noise_clip: 0.5
 policy_delay: 1
