@@ -300,3 +300,5 @@ def test_model_selection_must_not_use_the_held_out_split() -> None:
         gd.Config(select_episodes=10, select_split="test", eval_split="test")
     with pytest.raises(gd.ConfigError, match="select_every"):
         gd.Config(select_episodes=10, select_every=0)
+    with pytest.raises(gd.ConfigError, match="not an object split"):
+        gd.Config(select_episodes=10, select_split="val")

@@ -42,6 +42,7 @@ from tdrl.config import check_run_settings, save_yaml
 from tdrl.envs import make_env
 from tdrl.envs.grasp import geometry as geo
 from tdrl.envs.grasp.expert import DartNoise, ExpertConfig, GraspExpert
+from tdrl.envs.grasp.objects import SPLITS
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
 from tdrl.grasp_data import GraspBatch, GraspReplay, MixedSampler, obs_to_tensors, rollout
@@ -366,6 +367,10 @@ class Config:
             raise ConfigError(f"rho must be in [0, 1), got {self.rho}; pass --rho 0.995")
         if self.expert_episodes < 1 and self.dataset is None:
             raise ConfigError("D_expert would be empty; pass --expert-episodes N or --dataset FILE")
+        for name in ("train_split", "eval_split", "select_split"):
+            if getattr(self, name) not in SPLITS:  # before hours of training, not after
+                raise ConfigError(f"{name} '{getattr(self, name)}' is not an object split; use "
+                                  f"one of {', '.join(SPLITS)}")
         if self.select_episodes < 0 or self.select_every < 1 or self.select_from < 0:
             raise ConfigError("select_episodes and select_from must be >= 0 and select_every >= "
                               "1; pass --select-episodes 200 --select-every 3000")
