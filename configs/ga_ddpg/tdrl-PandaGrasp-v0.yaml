@@ -55,7 +55,7 @@ act_with_target: true
 # model selection: at 6k, 9k and 12k online steps the deployed actor plays 200 validation
 # episodes on the training objects (never the held-out test objects) and the best one is
 # deployed. Held-out success swings by 2–5 points between checkpoints 1k steps apart, and
-# validation does not track the swings (within-run correlation 0.04, RESULTS session 7):
+# validation does not track the swings (within-run correlation −0.06, RESULTS session 7):
 # unbiased, ≈ 2.5 min, not a measured gain
 select_episodes: 200
 select_split: train
