@@ -251,7 +251,7 @@ def test_act_with_target_deploys_the_polyak_averaged_actor() -> None:
             p.add_(0.1)
     obs = {"points": 0.1 * np.ones((10, 3), np.float32), "time_left": np.ones(1, np.float32),
            "gripper_points": geo.gripper_control_points().astype(np.float32)}
-    online, target = agent.policy()(obs), agent.policy(target=True)(obs)
+    online, target = agent.policy()(obs), agent.policy(actor=agent.actor_targ)(obs)
     assert not np.allclose(online, target)
     for flag, want in ((False, online), (True, target)):
         cfg = dict(point_widths=[8, 16], actor_hidden=[16], act_with_target=flag)
@@ -278,10 +278,10 @@ def test_model_selection_keeps_the_best_validation_actor_and_deploys_it() -> Non
     shift(0.1)
     assert not agent.keep_if_best(0.70, 6000)  # worse: the copy stays what it was
     np.testing.assert_allclose(agent.policy(actor=agent.deployed())(obs), first, atol=1e-6)
-    assert not np.allclose(agent.policy(target=True)(obs), first)
+    assert not np.allclose(agent.policy(actor=agent.actor_targ)(obs), first)
     assert agent.keep_if_best(0.80, 9000)  # a tie goes to the later actor
     assert (agent.deploy_score, agent.deploy_step) == (0.80, 9000)
-    kept = agent.policy(target=True)(obs)
+    kept = agent.policy(actor=agent.actor_targ)(obs)
     shift(0.1)  # later updates do not move the kept copy
     np.testing.assert_allclose(agent.policy(actor=agent.deployed())(obs), kept, atol=1e-6)
     # checkpoints carry it, and a loaded run deploys it

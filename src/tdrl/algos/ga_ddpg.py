@@ -522,12 +522,10 @@ class GADDPG:
         self.deploy_score, self.deploy_step = float(score), int(step)
         return True
 
-    def policy(self, noise: float = 0.0, target: bool = False,
-               actor: GraspActor | None = None) -> Policy:
-        """a = μ_θ(s) (+ N(0, noise²), clipped) for one observation; target=True: μ_θtarg;
-        `actor`: that one (e.g. `deployed()`)."""
-        if actor is None:
-            actor = self.actor_targ if target else self.actor
+    def policy(self, noise: float = 0.0, actor: GraspActor | None = None) -> Policy:
+        """a = μ(s) (+ N(0, noise²), clipped) for one observation, μ = `actor` (e.g.
+        `candidate()`, `deployed()`), μ_θ by default."""
+        actor = self.actor if actor is None else actor
 
         def act(obs: dict[str, np.ndarray]) -> np.ndarray:
             with torch.no_grad():
