@@ -13,6 +13,7 @@ falls, the critic's action gradient (the actor's −λQ term) points the same wr
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from tdrl.grasp_data import PointObs, obs_to_tensors
 
 def critic_select(agent: GADDPG, k: int, sigma: float, use_target: bool, seed: int) -> Policy:
     """a = argmax over {μ(s), μ(s) + ε_2, …, μ(s) + ε_K} of min_i Q_φi(s, a)."""
-    actor = agent.actor_targ if agent.cfg.act_with_target else agent.actor
+    actor = agent.deployed()
     critic = agent.critic_targ if use_target else agent.critic
     gen = torch.Generator().manual_seed(seed)
 
@@ -65,14 +66,17 @@ def main() -> None:
         raise SystemExit(f"error: '{ns.run}' has no checkpoint")
     payload = checkpoint.load(path, algo="ga_ddpg")
     cfg = from_dict(Config, {k: v for k, v in payload["config"].items() if k != "algo"})
-    env_kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "split"}
-    raw = make_eval_env(cfg, split=ns.split, **env_kwargs).unwrapped
+    raw = make_eval_env(cfg, split=ns.split, **cfg.env_kwargs).unwrapped
     agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation)
     raw.close()
-    agent.load_networks(payload["state"]["agent"])
+    state = payload["state"]["agent"]
+    agent.load_networks(state)
+    if "actor_deploy" in state:  # a run with model selection deploys its pick
+        agent.actor_deploy = copy.deepcopy(agent.actor)
+        agent.actor_deploy.load_state_dict(state["actor_deploy"])
     for k in ns.ks:
         for sigma in ns.sigmas if k > 1 else [0.0]:
-            env = make_eval_env(cfg, split=ns.split, **env_kwargs)  # evaluate_policy closes it
+            env = make_eval_env(cfg, split=ns.split, **cfg.env_kwargs)  # evaluate_policy closes it
             result = evaluate_policy(env, critic_select(agent, k, sigma, not ns.online_critic,
                                                         ns.seed), ns.episodes, seed=ns.seed)
             print(json.dumps({"checkpoint": str(path), "K": k, "sigma": sigma,
