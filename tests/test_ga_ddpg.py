@@ -11,6 +11,7 @@ import torch
 
 from tdrl.algos import ga_ddpg as gd
 from tdrl.envs.grasp import geometry as geo
+from tdrl.errors import ConfigError
 from tdrl.grasp_data import Episode, GraspBatch, GraspReplay, MixedSampler, PointObs, hindsight_goals
 
 CPS = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
@@ -173,6 +174,37 @@ def test_td_target_and_critic_objective_values() -> None:
     assert loss.item() == pytest.approx((0.5 * 0.36) / 2 + (3.0 - 0.5) / 2 + 0.1)
     assert gd.actor_objective(torch.tensor(2.0), torch.tensor([1.0, 3.0]), torch.tensor(0.5),
                               0.2).item() == pytest.approx(0.8 * 2 - 0.2 * 2 + 0.5)
+
+
+def test_conservative_penalty_value_and_effect() -> None:
+    # Σ over the two critics of (mean Q at ν's actions − mean Q at the data's actions)
+    q_off = torch.tensor([[0.5, 0.7], [0.2, 0.4]])
+    q_data = torch.tensor([[0.9, 0.9], [0.1, 0.3]])
+    assert gd.conservative_penalty(q_off, q_data).item() == pytest.approx(-0.3 + 0.1)
+    # α = 0 leaves the critic step as it was (no extra random draws); α > 0 widens the gap
+    # between Q at the batch's actions and Q at perturbed actor actions, with the critic alone
+    b = _batch(b=16)
+    fast = dict(critic_lr=1e-2)
+    plain = gd.GADDPG(_cfg(**fast), 0.03, 0.26)
+    cons = gd.GADDPG(_cfg(**fast, conservative_alpha=5.0), 0.03, 0.26)
+    cons.critic.load_state_dict(plain.critic.state_dict())
+    cons.actor.load_state_dict(plain.actor.state_dict())
+    actor_before = {k: v.clone() for k, v in cons.actor.state_dict().items()}
+    torch.manual_seed(1)
+    a_off = (plain.actor(b.obs) + 0.1 * torch.randn(16, 6)).clamp(-1, 1).detach()
+
+    def gap(agent: gd.GADDPG) -> float:
+        with torch.no_grad():
+            return (agent.critic(b.obs, b.act) - agent.critic(b.obs, a_off)).mean().item()
+    for _ in range(30):
+        plain.critic_step(b)
+        info = cons.critic_step(b)
+    assert "loss/conservative_gap" in info and "loss/conservative_gap" not in plain.critic_step(b)
+    assert gap(cons) > gap(plain) + 0.1
+    for k, v in cons.actor.state_dict().items():
+        assert torch.equal(v, actor_before[k]), k
+    with pytest.raises(ConfigError, match="conservative"):
+        _cfg(conservative_alpha=-1.0)
 
 
 def test_hindsight_goal_is_final_pose_relative_to_each_step() -> None:

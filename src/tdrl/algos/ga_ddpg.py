@@ -201,6 +201,12 @@ def critic_objective(q: torch.Tensor, y: torch.Tensor, l_aux: torch.Tensor) -> t
     return F.smooth_l1_loss(q, y.expand_as(q), reduction="none").mean(dim=1).sum() + l_aux
 
 
+def conservative_penalty(q_off: torch.Tensor, q_data: torch.Tensor) -> torch.Tensor:
+    """CQL's gap (Kumar et al. 2020, Eq. 2, with a fixed sampling distribution ν):
+    Σ_i (E_s E_{a∼ν(s)} Q_φi(s, a) − E_{(s, a)∼D} Q_φi(s, a)); q_off, q_data (2, B)."""
+    return (q_off.mean(dim=1) - q_data.mean(dim=1)).sum()
+
+
 # ---- config ------------------------------------------------------------------------------
 
 
@@ -318,6 +324,15 @@ class Config:
     """Where the critic sees a: broadcast to every point (early) or after the pool (late)."""
     action_noise: float = 0.1
     """σ of Gaussian exploration noise on learner actions (RL only)."""
+    conservative_alpha: float = 0.0
+    """α of a conservative term in the critic loss, α · `conservative_penalty`: Q_φi is pushed
+    down at ν(s) = μ_θ(s) + N(0, conservative_sigma²) (clipped, one sample per state) and up
+    at the batch's actions. Without it the critic extrapolates off the data's actions and
+    scores faster-closing actions higher than they are (its best of 16 actions at σ = 0.1
+    fails 10 points more often than μ(s), γ = 0.95 or 1: benchmarks/RESULTS_ga_ddpg.md,
+    session 8), which the actor's −λQ term follows. 0 turns it off (the paper's critic)."""
+    conservative_sigma: float = 0.1
+    """σ of ν's Gaussian perturbation of μ_θ(s) (conservative_alpha)."""
     target_noise: float = 0.2
     """σ̃ of TD3's target policy smoothing noise."""
     noise_clip: float = 0.5
@@ -363,6 +378,10 @@ class Config:
         if not 0.0 <= self.wrist_turn_deg <= 180.0:
             raise ConfigError(f"wrist_turn_deg must be in [0, 180] degrees, got "
                               f"{self.wrist_turn_deg}; pass --wrist-turn-deg 90")
+        if self.conservative_alpha < 0.0 or self.conservative_sigma <= 0.0:
+            raise ConfigError(f"conservative_alpha must be >= 0 and conservative_sigma > 0, got "
+                              f"{self.conservative_alpha} and {self.conservative_sigma}; pass "
+                              f"--conservative-alpha 0.1 --conservative-sigma 0.1")
         if not 0.0 <= self.rho < 1.0:
             raise ConfigError(f"rho must be in [0, 1), got {self.rho}; pass --rho 0.995")
         if self.expert_episodes < 1 and self.dataset is None:
@@ -456,12 +475,21 @@ class GADDPG:
             y = td_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), cfg.gamma)
         q, goal_pred = self.critic.q_and_goal(b.obs, b.act)
         l_aux = self.goal_loss(goal_pred, b) if cfg.critic_aux else torch.zeros(())
-        loss = critic_objective(q, y, l_aux)
+        l_td = critic_objective(q, y, torch.zeros(()))
+        loss = l_td + l_aux
+        info: dict[str, torch.Tensor] = {}
+        if cfg.conservative_alpha > 0.0:
+            with torch.no_grad():  # ν(s) is a fixed distribution: no gradient into the actor
+                mu = self.actor(b.obs)
+                a_off = (mu + cfg.conservative_sigma * torch.randn_like(mu)).clamp(-1.0, 1.0)
+            gap = conservative_penalty(self.critic(b.obs, a_off), q)
+            loss = loss + cfg.conservative_alpha * gap
+            info["loss/conservative_gap"] = gap.detach()
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
-        return {"loss/q": loss.detach() - l_aux.detach(), "loss/critic_aux": l_aux.detach(),
-                "debug/q1_mean": q[0].detach().mean(), "debug/y_mean": y.mean()}
+        return info | {"loss/q": l_td.detach(), "loss/critic_aux": l_aux.detach(),
+                       "debug/q1_mean": q[0].detach().mean(), "debug/y_mean": y.mean()}
 
     def actor_step(self, b: GraspBatch, lam: float) -> dict[str, torch.Tensor]:
         if self.cfg.wrist_turn_deg > 0.0:
