@@ -327,10 +327,10 @@ class Config:
     conservative_alpha: float = 0.0
     """α of a conservative term in the critic loss, α · `conservative_penalty`: Q_φi is pushed
     down at ν(s) = μ_θ(s) + N(0, conservative_sigma²) (clipped, one sample per state) and up
-    at the batch's actions. Without it the critic extrapolates off the data's actions and
-    scores faster-closing actions higher than they are (its best of 16 actions at σ = 0.1
-    fails 10 points more often than μ(s), γ = 0.95 or 1: benchmarks/RESULTS_ga_ddpg.md,
-    session 8), which the actor's −λQ term follows. 0 turns it off (the paper's critic)."""
+    at the batch's actions. Without it the critic extrapolates off the data's actions: its
+    best of 16 actions around μ(s) (σ = 0.1) ends episodes sooner and succeeds less often than
+    μ(s), at γ = 0.95 and at γ = 1 (benchmarks/RESULTS_ga_ddpg.md, sessions 7 and 8), and the
+    actor's −λQ term follows that gradient. 0 turns it off (the paper's critic)."""
     conservative_sigma: float = 0.1
     """σ of ν's Gaussian perturbation of μ_θ(s) (conservative_alpha)."""
     target_noise: float = 0.2
