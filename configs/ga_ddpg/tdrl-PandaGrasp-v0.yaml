@@ -1,14 +1,14 @@
-# GA-DDPG on tdrl/PandaGrasp-v0. Losses, γ = 0.95, expert-driven share 0.5, DART, DAgger and
+# GA-DDPG on tdrl/PandaGrasp-v0. Losses, expert-driven share 0.5, DART, DAgger and
 # hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
-# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–7), in one
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–8), in one
 # command: 4,500 DART expert episodes (≈ 80k transitions, ≈ 19 min), 7,000 BC updates, 2,000
 # critic warm-up updates on D_expert, then 12,000 noise-free online steps with one update each
 # and validation rounds at 6k / 9k / 12k that pick the deployed actor (≈ 20–29 min): ≈ 40–50 min
-# on one core (load 2–4). Measured (RESULTS session 7, 200 test episodes, seeds 0/1/2): 90.5 /
-# 90.0 / 86.0% (mean 88.8%); session 6's preset (3,000 online steps with noise 0.1, no
-# selection): 88.5 / 86.5 / 88.0%. BC + DAgger from the same BC checkpoints scores higher
-# (92.8%, RESULTS session 7): the critic does not rank actions well enough for −λQ to help.
+# on one core (load 2–4). Measured (RESULTS session 8, 200 test episodes, seeds 0/1/2): 90.0 /
+# 90.5 / 91.0% (mean 90.5%); session 7's preset (γ = 0.95): 90.5 / 90.0 / 86.0% (mean 88.8%).
+# BC + DAgger from the same BC checkpoints scores higher (92.8%, RESULTS session 7): the
+# critic does not rank actions well enough for −λQ to help.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
 # 4,500 expert episodes (≈ 19 min of the run): 3× the data is what teaches BC the wrist turn
@@ -39,7 +39,11 @@ actor_aux: false
 # with noise 0.1 the online phase stopped improving after 3k steps (RESULTS session 7)
 action_noise: 0.0
 critic_aux: true
-gamma: 0.95
+# γ = 1 (the paper: 0.95): the only reward is the 0/1 grasp outcome at the end and the
+# horizon is observed (time_left), so Q(s, a) = P(success | s, a) and the critic no longer
+# prefers whatever ends the episode sooner; 90.0 / 90.5 / 91.0% against 90.5 / 90.0 / 86.0%
+# at γ = 0.95 (RESULTS session 8)
+gamma: 1.0
 rho: 0.995
 actor_lr: 3.0e-4
 critic_lr: 3.0e-4
