@@ -35,7 +35,7 @@ critic_aux: true
 online_fraction: 0.5
 lam: 0.02
 q_norm: true
-gamma: 0.95
+gamma: 1.0
 rho: 0.995
 actor_lr: 0.0003
 critic_lr: 0.0003

@@ -4,5 +4,5 @@ numpy: 2.4.6
 python: 3.11.7
 platform: Linux-6.18.44-fc-v1782-x86_64-with-glibc2.36
 command: .venv/bin/tdrl train ga_ddpg --env tdrl/PandaGrasp-v0 --dataset /tmp/s8/runs/bc4500/expert_dataset.pt
-  --seed 0 --run-dir /tmp/s10/runs/sel_s0
-started: '2026-12-15 13:05:19'
+  --gamma 1.0 --seed 0 --run-dir /tmp/s10/runs/g1_s0
+started: '2026-12-15 14:16:00'
