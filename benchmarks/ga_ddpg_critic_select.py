@@ -13,7 +13,6 @@ falls, the critic's action gradient (the actor's −λQ term) points the same wr
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 from pathlib import Path
 
@@ -69,11 +68,8 @@ def main() -> None:
     raw = make_eval_env(cfg, split=ns.split, **cfg.env_kwargs).unwrapped
     agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation)
     raw.close()
-    state = payload["state"]["agent"]
-    agent.load_networks(state)
-    if "actor_deploy" in state:  # a run with model selection deploys its pick
-        agent.actor_deploy = copy.deepcopy(agent.actor)
-        agent.actor_deploy.load_state_dict(state["actor_deploy"])
+    agent.load_networks(payload["state"]["agent"])
+    agent.load_deployed(payload["state"]["agent"])  # a run with model selection deploys its pick
     for k in ns.ks:
         for sigma in ns.sigmas if k > 1 else [0.0]:
             env = make_eval_env(cfg, split=ns.split, **cfg.env_kwargs)  # evaluate_policy closes it

@@ -181,7 +181,7 @@ def test_conservative_penalty_value_and_effect() -> None:
     q_off = torch.tensor([[0.5, 0.7], [0.2, 0.4]])
     q_data = torch.tensor([[0.9, 0.9], [0.1, 0.3]])
     assert gd.conservative_penalty(q_off, q_data).item() == pytest.approx(-0.3 + 0.1)
-    # α = 0 leaves the critic step as it was (no extra random draws); α > 0 widens the gap
+    # α = 0 adds no term (and logs no gap); α > 0 widens the gap
     # between Q at the batch's actions and Q at perturbed actor actions, with the critic alone
     b = _batch(b=16)
     fast = dict(critic_lr=1e-2)

@@ -475,9 +475,9 @@ class GADDPG:
             y = td_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), cfg.gamma)
         q, goal_pred = self.critic.q_and_goal(b.obs, b.act)
         l_aux = self.goal_loss(goal_pred, b) if cfg.critic_aux else torch.zeros(())
-        l_td = critic_objective(q, y, torch.zeros(()))
-        loss = l_td + l_aux
-        info: dict[str, torch.Tensor] = {}
+        loss = critic_objective(q, y, l_aux)
+        info = {"loss/q": loss.detach() - l_aux.detach(), "loss/critic_aux": l_aux.detach(),
+                "debug/q1_mean": q[0].detach().mean(), "debug/y_mean": y.mean()}
         if cfg.conservative_alpha > 0.0:
             with torch.no_grad():  # ν(s) is a fixed distribution: no gradient into the actor
                 mu = self.actor(b.obs)
@@ -488,8 +488,7 @@ class GADDPG:
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
-        return info | {"loss/q": l_td.detach(), "loss/critic_aux": l_aux.detach(),
-                       "debug/q1_mean": q[0].detach().mean(), "debug/y_mean": y.mean()}
+        return info
 
     def actor_step(self, b: GraspBatch, lam: float) -> dict[str, torch.Tensor]:
         if self.cfg.wrist_turn_deg > 0.0:
@@ -577,6 +576,10 @@ class GADDPG:
         for k in self._MODULES:
             getattr(self, k).load_state_dict(state[k])
         self.n_updates = int(state["n_updates"])
+        self.load_deployed(state)
+
+    def load_deployed(self, state: dict[str, Any]) -> None:
+        """The model-selection pick of an agent state, where it has one."""
         if "actor_deploy" in state:
             self.actor_deploy = frozen_copy(self.actor)
             self.actor_deploy.load_state_dict(state["actor_deploy"])
