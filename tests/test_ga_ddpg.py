@@ -402,6 +402,26 @@ def test_pretraining_trains_the_critic_only_in_its_last_updates(tmp_path) -> Non
                                                      bc_only["actor_targ"].values(), strict=True))
 
 
+def test_online_fresh_optimizer_resets_adam_after_pretraining_only(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    def after_pretraining(name: str, **kw) -> dict:
+        tdrl.train("ga_ddpg", run_dir=tmp_path / name, progress=False, verbose=False,
+                   **{**TINY, "expert_episodes": 1, "total_steps": 1, "online": False,
+                      "checkpoint_every": 0, **kw})
+        first = sorted((tmp_path / name / "checkpoints").glob("*.pt"))[0]
+        return torch.load(first, weights_only=True)["state"]["agent"]
+    kept, fresh = after_pretraining("kept"), after_pretraining("fresh", online_fresh_optimizer=True)
+    # the same pre-trained weights; only the optimiser states differ
+    for k in ("actor", "critic"):
+        assert all(torch.equal(a, b) for a, b in zip(kept[k].values(), fresh[k].values(),
+                                                     strict=True))
+    for k in ("actor_opt", "critic_opt"):
+        assert kept[k]["state"] and not fresh[k]["state"]
+        assert fresh[k]["param_groups"][0]["lr"] == kept[k]["param_groups"][0]["lr"]
+
+
 def test_online_lr_decay_is_linear_in_the_online_step(tmp_path) -> None:
     pytest.importorskip("pybullet")
     import tdrl

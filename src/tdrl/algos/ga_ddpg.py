@@ -309,6 +309,11 @@ class Config:
     """Adam step size of the actor (encoder and heads)."""
     critic_lr: float = 3e-4
     """Adam step size of the critic (encoder and heads)."""
+    online_fresh_optimizer: bool = False
+    """Start both Adam optimisers afresh (no moment estimates, step count 0) when pre-training
+    ends, before its checkpoint, so the online phase does not inherit second-moment estimates
+    of the expert-only BC and TD gradients. Runs started from `init_checkpoint` always have
+    fresh optimisers; this gives a one-command run the same start."""
     online_lr_decay: bool = False
     """Decay both step sizes linearly from actor_lr / critic_lr to 0 over the online phase
     (phase 3; pre-training runs at the full step size). Tried against the within-run swings of
@@ -452,6 +457,11 @@ class GADDPG:
         for opt, lr in ((self.actor_opt, self.cfg.actor_lr), (self.critic_opt, self.cfg.critic_lr)):
             for group in opt.param_groups:
                 group["lr"] = lr * factor
+
+    def reset_optimizers(self) -> None:
+        """Fresh Adam states for actor and critic (same step sizes), as a new agent has."""
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), self.cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), self.cfg.critic_lr)
 
     def goal_loss(self, goal_pred: torch.Tensor, b: GraspBatch) -> torch.Tensor:
         """L_AUX = L_POSE(ĝ, g) on the rows that have a goal label."""
@@ -682,6 +692,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                 bar.update(counters["pretrain_done"], **info)
         bar.close()
         run.log(step, {f"pretrain/{k.split('/')[-1]}": v for k, v in info.items()})
+        if cfg.online_fresh_optimizer:  # before the checkpoint, so a resume from it agrees
+            agent.reset_optimizers()
         run.save_checkpoint(step, state())
 
     # phase 3: online episodes (or, offline, the same number of extra updates)
