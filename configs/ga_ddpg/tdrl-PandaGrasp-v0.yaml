@@ -1,14 +1,14 @@
 # GA-DDPG on tdrl/PandaGrasp-v0. Losses, expert-driven share 0.5, DART, DAgger and
 # hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
-# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–8), in one
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–9), in one
 # command: 4,500 DART expert episodes (≈ 80k transitions, ≈ 19 min), 7,000 BC updates, 2,000
-# critic warm-up updates on D_expert, then 12,000 noise-free online steps with one update each
-# and validation rounds at 6k / 9k / 12k that pick the deployed actor (≈ 20–29 min): ≈ 40–50 min
-# on one core (load 2–4). Measured (RESULTS session 8, 200 test episodes, seeds 0/1/2): 90.0 /
-# 90.5 / 91.0% (mean 90.5%); session 7's preset (γ = 0.95): 90.5 / 90.0 / 86.0% (mean 88.8%).
-# BC + DAgger from the same BC checkpoints scores higher (92.8%, RESULTS session 7): the
-# critic does not rank actions well enough for −λQ to help.
+# critic warm-up updates on D_expert, then fresh optimisers and 12,000 noise-free online steps
+# with one update each and validation rounds at 6k / 9k / 12k that pick the deployed actor
+# (≈ 20–29 min): ≈ 40–50 min on one core (load 2–4). Measured (RESULTS session 9, 200 test
+# episodes, seeds 0/1/2): 90.5 / 91.5 / 92.0% (mean 91.3%); BC + DAgger in the same protocol
+# scores higher (92.8%, and 92.5% with pre-training's optimiser states): the critic does not
+# rank actions well enough for −λQ to help.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
 # 4,500 expert episodes (≈ 19 min of the run): 3× the data is what teaches BC the wrist turn
@@ -34,6 +34,9 @@ q_norm: true
 # the expert's own label off its approach corridor is "back to the pre-grasp": as DAgger labels
 # it collapsed BC + DAgger to 2.5%, the goal-directed label gave 86.5% (RESULTS session 2)
 dagger_label: approach
+# no goal head on the actor (the paper has one): it shares the actor's encoder with L_BC, and
+# its loss (≈ 0.03 m) outweighs L_BC's (≈ 0.01 m); with it the preset and BC + DAgger both
+# score lower (RESULTS sessions 3 and 9)
 actor_aux: false
 # no exploration noise on the learner's actions: its episodes are DAgger-labelled anyway, and
 # with noise 0.1 the online phase stopped improving after 3k steps (RESULTS session 7)
@@ -45,6 +48,10 @@ critic_aux: true
 # at γ = 0.95 (RESULTS session 8)
 gamma: 1.0
 rho: 0.995
+# both Adam optimisers start afresh when pre-training ends (the paper's online phase does not
+# say; BC + DAgger from a checkpoint starts so too): 90.5 / 91.5 / 92.0% against 90.0 / 90.5 /
+# 91.0% carrying pre-training's states over (RESULTS session 9)
+online_fresh_optimizer: true
 actor_lr: 3.0e-4
 critic_lr: 3.0e-4
 point_widths: [32, 64, 128]

@@ -39,6 +39,7 @@ gamma: 1.0
 rho: 0.995
 actor_lr: 0.0003
 critic_lr: 0.0003
+online_fresh_optimizer: true
 online_lr_decay: false
 point_widths:
 - 32
@@ -50,6 +51,8 @@ critic_hidden:
 - 256
 critic_fusion: early
 action_noise: 0.0
+conservative_alpha: 0.0
+conservative_sigma: 0.1
 target_noise: 0.2
 noise_clip: 0.5
 policy_delay: 1
