@@ -34,9 +34,9 @@ q_norm: true
 # the expert's own label off its approach corridor is "back to the pre-grasp": as DAgger labels
 # it collapsed BC + DAgger to 2.5%, the goal-directed label gave 86.5% (RESULTS session 2)
 dagger_label: approach
-# no goal head on the actor (the paper has one): it shares the actor's encoder with L_BC, and
-# its loss (≈ 0.03 m) outweighs L_BC's (≈ 0.01 m); with it the preset and BC + DAgger both
-# score lower (RESULTS sessions 3 and 9)
+# no goal head on the actor (the paper has one): it shares the actor's encoder with L_BC,
+# and its loss (≈ 0.02–0.03 m) is about twice L_BC's (≈ 0.012 m); with it the preset and
+# BC + DAgger both score lower (RESULTS sessions 3 and 9)
 actor_aux: false
 # no exploration noise on the learner's actions: its episodes are DAgger-labelled anyway, and
 # with noise 0.1 the online phase stopped improving after 3k steps (RESULTS session 7)
