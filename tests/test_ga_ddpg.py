@@ -412,7 +412,9 @@ def test_online_fresh_optimizer_resets_adam_after_pretraining_only(tmp_path) -> 
                       "checkpoint_every": 0, **kw})
         first = sorted((tmp_path / name / "checkpoints").glob("*.pt"))[0]
         return torch.load(first, weights_only=True)["state"]["agent"]
-    kept, fresh = after_pretraining("kept"), after_pretraining("fresh", online_fresh_optimizer=True)
+    # explicit both ways: tdrl.train applies the preset, which resets
+    kept = after_pretraining("kept", online_fresh_optimizer=False)
+    fresh = after_pretraining("fresh", online_fresh_optimizer=True)
     # the same pre-trained weights; only the optimiser states differ
     for k in ("actor", "critic"):
         assert all(torch.equal(a, b) for a, b in zip(kept[k].values(), fresh[k].values(),
