@@ -441,8 +441,7 @@ class GADDPG:
         self.actor = GraspActor(cfg.point_widths, cfg.actor_hidden).to(device)
         self.critic = GraspCritic(cfg.point_widths, cfg.critic_hidden, cfg.critic_fusion).to(device)
         self.actor_targ, self.critic_targ = frozen_copy(self.actor), frozen_copy(self.critic)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr)
+        self.reset_optimizers()
         self.control_points = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32,
                                               device=device)
         self.expert_cfg = cfg.expert_config()
@@ -459,7 +458,8 @@ class GADDPG:
                 group["lr"] = lr * factor
 
     def reset_optimizers(self) -> None:
-        """Fresh Adam states for actor and critic (same step sizes), as a new agent has."""
+        """Fresh Adam optimisers for actor and critic (no moments, step 0): a new agent's, and
+        the online phase's with online_fresh_optimizer."""
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), self.cfg.actor_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), self.cfg.critic_lr)
 
