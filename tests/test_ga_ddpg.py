@@ -406,15 +406,17 @@ def test_online_fresh_optimizer_resets_adam_after_pretraining_only(tmp_path) -> 
     pytest.importorskip("pybullet")
     import tdrl
 
-    def after_pretraining(name: str, **kw) -> dict:
+    def checkpoints(name: str, **kw) -> tuple[dict, dict]:
+        """The agent state after pre-training (step 0) and at the end of one later update."""
         tdrl.train("ga_ddpg", run_dir=tmp_path / name, progress=False, verbose=False,
                    **{**TINY, "expert_episodes": 1, "total_steps": 1, "online": False,
-                      "checkpoint_every": 0, **kw})
-        first = sorted((tmp_path / name / "checkpoints").glob("*.pt"))[0]
-        return torch.load(first, weights_only=True)["state"]["agent"]
+                      "checkpoint_every": 0, "policy_delay": 1, **kw})
+        files = sorted((tmp_path / name / "checkpoints").glob("*.pt"))
+        first, last = (torch.load(f, weights_only=True)["state"]["agent"] for f in (files[0], files[-1]))
+        return first, last
     # explicit both ways: tdrl.train applies the preset, which resets
-    kept = after_pretraining("kept", online_fresh_optimizer=False)
-    fresh = after_pretraining("fresh", online_fresh_optimizer=True)
+    kept, kept_end = checkpoints("kept", online_fresh_optimizer=False)
+    fresh, fresh_end = checkpoints("fresh", online_fresh_optimizer=True)
     # the same pre-trained weights; only the optimiser states differ
     for k in ("actor", "critic"):
         assert all(torch.equal(a, b) for a, b in zip(kept[k].values(), fresh[k].values(),
@@ -422,6 +424,11 @@ def test_online_fresh_optimizer_resets_adam_after_pretraining_only(tmp_path) -> 
     for k in ("actor_opt", "critic_opt"):
         assert kept[k]["state"] and not fresh[k]["state"]
         assert fresh[k]["param_groups"][0]["lr"] == kept[k]["param_groups"][0]["lr"]
+        # only once: the one update after pre-training is the fresh optimiser's first step,
+        # while the carried-over one counts on from pre-training's 10
+        steps = {int(v["step"]) for v in fresh_end[k]["state"].values()}
+        assert steps == {1}, steps
+        assert {int(v["step"]) for v in kept_end[k]["state"].values()} == {11}
 
 
 def test_online_lr_decay_is_linear_in_the_online_step(tmp_path) -> None:
