@@ -174,6 +174,30 @@ def test_td_target_and_critic_objective_values() -> None:
     assert loss.item() == pytest.approx((0.5 * 0.36) / 2 + (3.0 - 0.5) / 2 + 0.1)
     assert gd.actor_objective(torch.tensor(2.0), torch.tensor([1.0, 3.0]), torch.tensor(0.5),
                               0.2).item() == pytest.approx(0.8 * 2 - 0.2 * 2 + 0.5)
+    assert gd.actor_objective(torch.tensor(2.0), torch.tensor([1.0, 3.0]), torch.tensor(0.5),
+                              0.2, 0.25).item() == pytest.approx(0.8 * 2 - 0.2 * 2 + 0.25 * 0.5)
+
+
+def test_actor_aux_weight_scales_only_the_goal_heads_gradient() -> None:
+    def grads(weight: float) -> dict[str, torch.Tensor]:
+        torch.manual_seed(0)
+        agent = gd.GADDPG(_cfg(actor_aux_weight=weight), 0.03, math.radians(15))
+        agent.actor_opt.step = lambda: None  # keep the gradients of one step, not the update
+        agent.actor_step(_batch(), lam=0.2)
+        return {n: p.grad.clone() for n, p in agent.actor.named_parameters()}
+
+    full, quarter, none = grads(1.0), grads(0.25), grads(0.0)
+    for name, g in full.items():
+        if name.startswith("goal_head"):
+            # the head sees L_AUX only, so its gradient is w times the w = 1 one
+            assert torch.allclose(quarter[name], 0.25 * g, atol=1e-7), name
+            assert none[name].abs().max() == 0, name
+        elif name.startswith("action_head"):
+            # L_BC and −λQ do not depend on w
+            assert torch.allclose(quarter[name], g, atol=1e-7), name
+    # the encoder is shared, so it gets a different gradient
+    encoder = [n for n in full if n.startswith("encoder.")]
+    assert encoder and not all(torch.allclose(quarter[n], full[n]) for n in encoder)
 
 
 def test_conservative_penalty_value_and_effect() -> None:
@@ -277,6 +301,8 @@ def test_config_rejects_bad_values() -> None:
         gd.Config(env_kwargs={"split": "test"})
     with pytest.raises(ConfigError, match="lam"):
         gd.Config(lam=1.5)
+    with pytest.raises(ConfigError, match="actor-aux-weight"):
+        gd.Config(actor_aux_weight=-0.5)
     with pytest.raises(ConfigError, match="num-envs"):
         gd.Config(num_envs=2)
     with pytest.raises(ConfigError, match="pretrain_critic_updates"):

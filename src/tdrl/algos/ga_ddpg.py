@@ -191,9 +191,9 @@ def td_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Te
 
 
 def actor_objective(l_bc: torch.Tensor, q_pi: torch.Tensor, l_aux: torch.Tensor,
-                    lam: float) -> torch.Tensor:
-    """L_π = (1 − λ) L_BC + λ (−mean Q_φ1(s, μ_θ(s))) + L_AUX^π."""
-    return (1.0 - lam) * l_bc - lam * q_pi.mean() + l_aux
+                    lam: float, aux_weight: float = 1.0) -> torch.Tensor:
+    """L_π = (1 − λ) L_BC + λ (−mean Q_φ1(s, μ_θ(s))) + w L_AUX^π."""
+    return (1.0 - lam) * l_bc - lam * q_pi.mean() + aux_weight * l_aux
 
 
 def critic_objective(q: torch.Tensor, y: torch.Tensor, l_aux: torch.Tensor) -> torch.Tensor:
@@ -291,6 +291,10 @@ class Config:
     """Share of the expert-labelled rows of each actor batch that wrist_turn_deg turns."""
     actor_aux: bool = True
     """Goal-auxiliary loss on the actor's head."""
+    actor_aux_weight: float = 1.0
+    """w: weight of the actor's goal-auxiliary loss, L_π = (1 − λ) L_BC − λ Q + w L_AUX^π (the
+    paper: 1). The head shares the actor's encoder with L_BC, and at w = 1 its loss (≈ 0.02–0.03
+    m) is about twice L_BC's (RESULTS session 9); a smaller w lets L_BC lead the encoder."""
     critic_aux: bool = True
     """Goal-auxiliary loss on the critic's head."""
     online_fraction: float = 0.5
@@ -383,6 +387,9 @@ class Config:
         if not 0.0 <= self.wrist_turn_deg <= 180.0:
             raise ConfigError(f"wrist_turn_deg must be in [0, 180] degrees, got "
                               f"{self.wrist_turn_deg}; pass --wrist-turn-deg 90")
+        if self.actor_aux_weight < 0.0:
+            raise ConfigError(f"actor_aux_weight must be >= 0, got {self.actor_aux_weight}; pass "
+                              f"--actor-aux-weight 0.25")
         if self.conservative_alpha < 0.0 or self.conservative_sigma <= 0.0:
             raise ConfigError(f"conservative_alpha must be >= 0 and conservative_sigma > 0, got "
                               f"{self.conservative_alpha} and {self.conservative_sigma}; pass "
@@ -515,7 +522,7 @@ class GADDPG:
             q_pi = self.critic(b.obs, act)[0]
             # TD3+BC's scale: the gradient of Q / mean|Q| does not grow with Q's magnitude
             q_term = q_pi / q_pi.detach().abs().mean().clamp_min(1e-3) if self.cfg.q_norm else q_pi
-        loss = actor_objective(l_bc, q_term, l_aux, lam)
+        loss = actor_objective(l_bc, q_term, l_aux, lam, self.cfg.actor_aux_weight)
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.actor_opt.step()
