@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -27,6 +29,8 @@ def test_round_trip_keeps_tensors_arrays_and_rng_state(tmp_path: Path):
     restored.bit_generator.state = payload["state"]["rng"]
     assert restored.random() == rng.random()
     assert not list(tmp_path.glob("*.tmp"))  # the temporary file was renamed, not left behind
+    # the permissions of any new file (not mkstemp's owner-only 0o600)
+    assert path.stat().st_mode & 0o777 == checkpoint.umask_mode()
 
 
 class _Exploit:
@@ -81,6 +85,46 @@ def test_failed_write_leaves_previous_checkpoint_intact(tmp_path: Path, monkeypa
     monkeypatch.undo()
     assert checkpoint.load(path)["state"]["x"] == 1
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_full_disk_gets_a_one_line_error_and_keeps_the_previous_checkpoint(tmp_path: Path,
+                                                                          monkeypatch):
+    folder = tmp_path / "run" / "checkpoints"
+    path = checkpoint.save(folder / "step_0000000001.pt", "q_learning", 1, {"x": 1}, {})
+    free = {"bytes": 0}
+
+    def write_then_fail(payload, f):
+        f.write(b"partial")  # what torch's zip writer does before ENOSPC surfaces
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 1 vs 0")
+
+    def usage(_folder):
+        return SimpleNamespace(total=10**9, used=10**9 - free["bytes"], free=free["bytes"])
+
+    monkeypatch.setattr(torch, "save", write_then_fail)
+    monkeypatch.setattr(checkpoint.shutil, "disk_usage", usage)
+    with pytest.raises(CheckpointError, match=r"no space left.*--resume .*run"):
+        checkpoint.save(folder / "step_0000000002.pt", "q_learning", 2, {"x": 2}, {})
+    # the kernel's own ENOSPC, whatever the free space then reads
+    free["bytes"] = 10**9
+
+    def enospc(payload, f):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", enospc)
+    with pytest.raises(CheckpointError, match="no space left"):
+        checkpoint.save(folder / "step_0000000002.pt", "q_learning", 2, {"x": 2}, {})
+    # with space left the same RuntimeError is a bug, not the disk: it is not disguised
+    monkeypatch.setattr(torch, "save", write_then_fail)
+    with pytest.raises(RuntimeError, match="unexpected pos"):
+        checkpoint.save(folder / "step_0000000002.pt", "q_learning", 2, {"x": 2}, {})
+    # with no checkpoint yet there is nothing to resume
+    monkeypatch.setattr(torch, "save", enospc)
+    with pytest.raises(CheckpointError, match=r"then start again$"):
+        checkpoint.save(tmp_path / "other" / "checkpoints" / "step_0000000001.pt", "q_learning",
+                        1, {"x": 1}, {})
+    monkeypatch.undo()
+    assert [p.name for p in folder.iterdir()] == ["step_0000000001.pt"]  # no temp file left
+    assert checkpoint.load(path)["state"]["x"] == 1
 
 
 def test_latest_checkpoint_orders_by_step(tmp_path: Path):

@@ -11,9 +11,11 @@ algorithm that saved them.
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 import re
+import shutil
 import tempfile
 import zipfile
 from pathlib import Path
@@ -27,6 +29,9 @@ from tdrl.errors import CheckpointError
 FORMAT = "tdrl-checkpoint"
 VERSION = 1
 _STEP_FILE = re.compile(r"step_(\d+)\.pt$")
+# a write that fails with less than this free on the checkpoint's disk failed for want of space
+# (torch's zip writer reports ENOSPC as an opaque "unexpected pos" RuntimeError)
+_DISK_FULL_BYTES = 16 * 2**20
 
 
 def _to_storable(value: Any) -> Any:
@@ -55,15 +60,44 @@ def save(path: Path, algo: str, step: int, state: dict[str, Any], config: dict[s
     }
     fd, tmp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp_name, umask_mode())
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp_name, path)
-    except BaseException:
+    except BaseException as e:
+        disk_full = _disk_full(e, path.parent)
         Path(tmp_name).unlink(missing_ok=True)
+        if disk_full:
+            in_run = path.parent.name == "checkpoints" and list_checkpoints(path.parent)
+            then = (f"continue the run with `tdrl train --resume {path.parent.parent}` (its "
+                    f"last checkpoint is intact)" if in_run else "start again")
+            raise CheckpointError(f"could not write checkpoint '{path}': no space left on its "
+                                  f"disk; free disk space, then {then}") from e
         raise
     return path
+
+
+def umask_mode() -> int:
+    """The permissions open() gives a new file (0o666 less the umask): mkstemp's 0o600 would
+    make a run's files unreadable to the user's group, unlike every other file it writes."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def _disk_full(error: BaseException, folder: Path) -> bool:
+    """Did this write fail because the disk (or quota) is full? Checked before the temporary
+    file is removed, while the partial write still holds the space it took."""
+    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    if not isinstance(error, (OSError, RuntimeError)):
+        return False  # KeyboardInterrupt and the like are not the disk's doing
+    try:
+        return shutil.disk_usage(folder).free < _DISK_FULL_BYTES
+    except OSError:
+        return False
 
 
 def load(path: Path, algo: str | None = None, map_location: str | torch.device = "cpu") -> dict:

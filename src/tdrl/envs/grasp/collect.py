@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from tdrl.checkpoint import umask_mode
 from tdrl.errors import UserError
 
 FORMAT = "tdrl-grasp-demos-v1"
@@ -75,6 +76,7 @@ def save_demonstrations(path: Path, data: dict[str, np.ndarray]) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.npz", dir=path.parent)
     os.close(fd)
     try:
+        os.chmod(tmp, umask_mode())
         np.savez_compressed(tmp, **data)
         os.replace(tmp, path)
     except BaseException:
