@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import errno
 import time
 from pathlib import Path
 
@@ -54,6 +55,23 @@ def test_killed_run_resumes_to_the_same_result(monkeypatch):
     resumed = tdrl.train(resume="killed", progress=False, verbose=False)
     assert metric_rows(resumed.run_dir) == metric_rows(full.run_dir)  # ...and are replayed exactly
     assert np.array_equal(np.load("killed/q_table.npy"), np.load("full/q_table.npy"))
+
+
+def test_full_disk_while_logging_is_a_one_line_error_and_the_run_resumes(monkeypatch):
+    full = tdrl.train("q_learning", seed=7, run_dir="full", **SLIPPERY)
+    original = Progress.update
+
+    def disk_full_at_3500(self, step, **info):
+        if step >= 3_500:
+            raise OSError(errno.ENOSPC, "No space left on device", "metrics.csv")
+        original(self, step, **info)
+
+    monkeypatch.setattr(Progress, "update", disk_full_at_3500)
+    with pytest.raises(UserError, match=r"'metrics.csv': no space left .*--resume nospace"):
+        tdrl.train("q_learning", seed=7, run_dir="nospace", **SLIPPERY)
+    monkeypatch.setattr(Progress, "update", original)
+    resumed = tdrl.train(resume="nospace", progress=False, verbose=False)
+    assert metric_rows(resumed.run_dir) == metric_rows(full.run_dir)
 
 
 def test_run_dir_holds_config_metrics_events_checkpoints():

@@ -8,6 +8,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,6 +94,14 @@ def train(algo: str | None = None, env: str | None = None, *, config: str | Path
     except KeyboardInterrupt:
         run.close()
         raise UserError(f"interrupted; continue with: tdrl train --resume {run.dir}") from None
+    except OSError as e:
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        # a log or event file hit the full disk (a checkpoint says so itself, as CheckpointError)
+        with contextlib.suppress(OSError):
+            run.close()
+        raise UserError(checkpoint.disk_full_message(f"could not write '{e.filename or run.dir}'",
+                                                     run.checkpoint_dir)) from None
     except UserError:
         run.close()
         # refused before any checkpoint (e.g. an unsupported action space): leave no empty run

@@ -70,13 +70,19 @@ def save(path: Path, algo: str, step: int, state: dict[str, Any], config: dict[s
         disk_full = _disk_full(e, path.parent)
         Path(tmp_name).unlink(missing_ok=True)
         if disk_full:
-            in_run = path.parent.name == "checkpoints" and list_checkpoints(path.parent)
-            then = (f"continue the run with `tdrl train --resume {path.parent.parent}` (its "
-                    f"last checkpoint is intact)" if in_run else "start again")
-            raise CheckpointError(f"could not write checkpoint '{path}': no space left on its "
-                                  f"disk; free disk space, then {then}") from e
+            raise CheckpointError(disk_full_message(f"could not write checkpoint '{path}'",
+                                                    path.parent)) from e
         raise
     return path
+
+
+def disk_full_message(what: str, checkpoint_dir: Path) -> str:
+    """`what` failed on a full disk: free space, then resume from the run's last checkpoint in
+    `checkpoint_dir` (RUN_DIR/checkpoints), or start again when there is none yet."""
+    in_run = checkpoint_dir.name == "checkpoints" and list_checkpoints(checkpoint_dir)
+    then = (f"continue the run with `tdrl train --resume {checkpoint_dir.parent}` (its last "
+            f"checkpoint is intact)" if in_run else "start again")
+    return f"{what}: no space left on its disk; free disk space, then {then}"
 
 
 def umask_mode() -> int:
