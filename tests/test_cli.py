@@ -118,3 +118,21 @@ def test_resume_with_an_override_extends_the_run(capsys):
     assert "resuming ext from step 2000" in out
     steps = [int(line.split(",")[0]) for line in Path("ext/metrics.csv").read_text().splitlines()[1:]]
     assert max(steps) == 3000
+
+
+def test_full_disk_is_a_user_error_other_os_errors_are_not(capsys, monkeypatch):
+    import errno
+
+    from tdrl import cli
+
+    def write_on(errnum: int):
+        def command(argv: list[str]) -> int:
+            raise OSError(errnum, "No space left on device", "curves.png")
+        return command
+
+    monkeypatch.setitem(cli.COMMANDS, "plot", write_on(errno.ENOSPC))
+    assert_user_error(capsys, ["plot", "runs/x"], "could not write 'curves.png'",
+                      "no space left", "run the command again")
+    monkeypatch.setitem(cli.COMMANDS, "plot", write_on(errno.EIO))
+    with pytest.raises(OSError):
+        main(["plot", "runs/x"])

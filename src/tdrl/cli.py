@@ -6,6 +6,7 @@ User errors print one line (`tdrl: error: ...`) and exit with code 2, never a tr
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
 from pathlib import Path
@@ -206,5 +207,11 @@ def main(argv: list[str] | None = None) -> int:
         return command(argv[1:])
     except UserError as e:
         print(f"tdrl: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # `train` says how to resume; any other command can simply rerun
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        print(f"tdrl: error: could not write '{e.filename or 'output'}': no space left on its "
+              f"disk; free disk space and run the command again", file=sys.stderr)
         return 2
 
