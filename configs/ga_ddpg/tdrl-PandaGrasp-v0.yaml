@@ -1,14 +1,14 @@
 # GA-DDPG on tdrl/PandaGrasp-v0. Losses, expert-driven share 0.5, DART, DAgger and
 # hindsight goals as Wang et al. 2021 (arXiv 2010.00824, Sec. 3 and App.); PointNet [32, 64, 128]
 # on 256 points instead of PointNet++ on 1,024 (48× cheaper per update). Sizes are the recipe
-# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–9), in one
+# measured best on this 2-core CPU (benchmarks/RESULTS_ga_ddpg.md, sessions 2–10), in one
 # command: 4,500 DART expert episodes (≈ 80k transitions, ≈ 19 min), 7,000 BC updates, 2,000
 # critic warm-up updates on D_expert, then fresh optimisers and 12,000 noise-free online steps
 # with one update each and validation rounds at 6k / 9k / 12k that pick the deployed actor
-# (≈ 20–29 min): ≈ 40–50 min on one core (load 2–4). Measured (RESULTS session 9, 200 test
-# episodes, seeds 0/1/2): 90.5 / 91.5 / 92.0% (mean 91.3%); BC + DAgger in the same protocol
-# scores higher (92.8%, and 92.5% with pre-training's optimiser states): the critic does not
-# rank actions well enough for −λQ to help.
+# (≈ 20–29 min): ≈ 40–50 min on one core (load 2–4). Measured (RESULTS session 10, 200 test
+# episodes, seeds 0/1/2): 92.5 / 93.0 / 91.0% (mean 92.2%), level with
+# BC + DAgger in the same protocol (92.8%, and 92.5% with pre-training's optimiser states), not
+# above it: the critic does not rank actions well enough for −λQ to help.
 env: tdrl/PandaGrasp-v0
 env_kwargs: {num_points: 256, include_gripper_points: true}
 # 4,500 expert episodes (≈ 19 min of the run): 3× the data is what teaches BC the wrist turn
@@ -27,9 +27,10 @@ pretrain_lam: 0.0
 total_steps: 12_000
 expert_drive_prob: 0.5
 online_fraction: 0.5
-# λ = 0.2 on raw Q collapsed the policy (RESULTS session 1: 1%); Q-normalised λ = 0.02 is the
-# measured recipe (RESULTS sessions 2 and 3)
-lam: 0.02
+# λ = 0.2 on raw Q collapsed the policy (RESULTS session 1: 1%); Q-normalised λ = 0.02 was the
+# recipe of sessions 2–9; λ = 0.005 scores 92.5 / 93.0 / 91.0% against 0.02's 90.5 / 91.5 /
+# 92.0% and λ = 0 (BC + DAgger) 91.0 / 94.5 / 93.0% (RESULTS session 10): the less −λQ, the better
+lam: 0.005
 q_norm: true
 # the expert's own label off its approach corridor is "back to the pre-grasp": as DAgger labels
 # it collapsed BC + DAgger to 2.5%, the goal-directed label gave 86.5% (RESULTS session 2)

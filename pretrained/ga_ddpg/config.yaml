@@ -31,9 +31,10 @@ select_from: 6000
 wrist_turn_deg: 0.0
 wrist_turn_share: 0.5
 actor_aux: false
+actor_aux_weight: 1.0
 critic_aux: true
 online_fraction: 0.5
-lam: 0.02
+lam: 0.005
 q_norm: true
 gamma: 1.0
 rho: 0.995
