@@ -132,7 +132,7 @@ def test_full_disk_is_a_user_error_other_os_errors_are_not(capsys, monkeypatch):
 
     monkeypatch.setitem(cli.COMMANDS, "plot", write_on(errno.ENOSPC))
     assert_user_error(capsys, ["plot", "runs/x"], "could not write 'curves.png'",
-                      "no space left", "run the command again")
+                      "no space left", "then start again")
     monkeypatch.setitem(cli.COMMANDS, "plot", write_on(errno.EIO))
     with pytest.raises(OSError):
         main(["plot", "runs/x"])

@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import contextlib
-import errno
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +19,7 @@ import gymnasium as gym
 from tdrl import checkpoint
 from tdrl.config import from_dict, load_yaml
 from tdrl.envs import check_env_id, make_env
-from tdrl.errors import UserError
+from tdrl.errors import DISK_FULL_ERRNOS, UserError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.registry import AlgoSpec, find_preset, get_algo
 from tdrl.run import Run, read_run_config
@@ -95,7 +94,7 @@ def train(algo: str | None = None, env: str | None = None, *, config: str | Path
         run.close()
         raise UserError(f"interrupted; continue with: tdrl train --resume {run.dir}") from None
     except OSError as e:
-        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+        if e.errno not in DISK_FULL_ERRNOS:
             raise
         # a log or event file hit the full disk (a checkpoint says so itself, as CheckpointError)
         with contextlib.suppress(OSError):

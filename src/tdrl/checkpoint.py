@@ -11,7 +11,6 @@ algorithm that saved them.
 
 from __future__ import annotations
 
-import errno
 import os
 import pickle
 import re
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from tdrl.errors import CheckpointError
+from tdrl.errors import DISK_FULL_ERRNOS, CheckpointError
 
 FORMAT = "tdrl-checkpoint"
 VERSION = 1
@@ -76,10 +75,11 @@ def save(path: Path, algo: str, step: int, state: dict[str, Any], config: dict[s
     return path
 
 
-def disk_full_message(what: str, checkpoint_dir: Path) -> str:
+def disk_full_message(what: str, checkpoint_dir: Path | None = None) -> str:
     """`what` failed on a full disk: free space, then resume from the run's last checkpoint in
-    `checkpoint_dir` (RUN_DIR/checkpoints), or start again when there is none yet."""
-    in_run = checkpoint_dir.name == "checkpoints" and list_checkpoints(checkpoint_dir)
+    `checkpoint_dir` (RUN_DIR/checkpoints), or start again when there is none (yet)."""
+    in_run = (checkpoint_dir is not None and checkpoint_dir.name == "checkpoints"
+              and list_checkpoints(checkpoint_dir))
     then = (f"continue the run with `tdrl train --resume {checkpoint_dir.parent}` (its last "
             f"checkpoint is intact)" if in_run else "start again")
     return f"{what}: no space left on its disk; free disk space, then {then}"
@@ -96,7 +96,7 @@ def umask_mode() -> int:
 def _disk_full(error: BaseException, folder: Path) -> bool:
     """Did this write fail because the disk (or quota) is full? Checked before the temporary
     file is removed, while the partial write still holds the space it took."""
-    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+    if isinstance(error, OSError) and error.errno in DISK_FULL_ERRNOS:
         return True
     if not isinstance(error, (OSError, RuntimeError)):
         return False  # KeyboardInterrupt and the like are not the disk's doing

@@ -6,14 +6,13 @@ User errors print one line (`tdrl: error: ...`) and exit with code 2, never a tr
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from tdrl.config import add_config_arguments, cli_converter, field_types, to_dict
-from tdrl.errors import UserError
+from tdrl.errors import DISK_FULL_ERRNOS, UserError
 from tdrl.utils import did_you_mean
 
 EXAMPLES = """examples:
@@ -209,9 +208,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tdrl: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # `train` says how to resume; any other command can simply rerun
-        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+        if e.errno not in DISK_FULL_ERRNOS:
             raise
-        print(f"tdrl: error: could not write '{e.filename or 'output'}': no space left on its "
-              f"disk; free disk space and run the command again", file=sys.stderr)
+        from tdrl.checkpoint import disk_full_message  # torch only when it is needed
+
+        what = f"could not write '{e.filename or 'output'}'"
+        print(f"tdrl: error: {disk_full_message(what)}", file=sys.stderr)
         return 2
 

@@ -7,6 +7,11 @@ code 2, without a traceback; the Python API lets it propagate like any exception
 
 from __future__ import annotations
 
+import errno
+
+# errno values of a write that failed because the disk (or the user's quota) is full
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
 
 class UserError(Exception):
     """A problem in the user's input; the message names the problem and the fix."""
