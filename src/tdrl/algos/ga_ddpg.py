@@ -294,7 +294,8 @@ class Config:
     actor_aux_weight: float = 1.0
     """w: weight of the actor's goal-auxiliary loss, L_π = (1 − λ) L_BC − λ Q + w L_AUX^π (the
     paper: 1). The head shares the actor's encoder with L_BC, and at w = 1 its loss (≈ 0.02–0.03
-    m) is about twice L_BC's (RESULTS session 9); a smaller w lets L_BC lead the encoder."""
+    m) is about twice L_BC's (RESULTS session 9); a smaller w lets L_BC lead the encoder (at
+    0.25 the head cost BC + DAgger 2.2 points instead of 5.2, RESULTS session 10)."""
     critic_aux: bool = True
     """Goal-auxiliary loss on the critic's head."""
     online_fraction: float = 0.5
