@@ -187,6 +187,8 @@ def test_actor_aux_weight_scales_only_the_goal_heads_gradient() -> None:
         return {n: p.grad.clone() for n, p in agent.actor.named_parameters()}
 
     full, quarter, none = grads(1.0), grads(0.25), grads(0.0)
+    # both heads are present, so the loop below checks something
+    assert {n.split(".")[0] for n in full} >= {"goal_head", "action_head", "encoder"}
     for name, g in full.items():
         if name.startswith("goal_head"):
             # the head sees L_AUX only, so its gradient is w times the w = 1 one
