@@ -20,10 +20,10 @@ import numpy as np
 import torch
 
 from tdrl import checkpoint
-from tdrl.algos.ga_ddpg import GADDPG, Config, make_eval_env
+from tdrl.algos.ga_ddpg import GADDPG, Config, critic_pick, make_eval_env
 from tdrl.config import from_dict
 from tdrl.evaluation import Policy, evaluate_policy
-from tdrl.grasp_data import PointObs, obs_to_tensors
+from tdrl.grasp_data import obs_to_tensors
 
 
 def critic_select(agent: GADDPG, k: int, sigma: float, use_target: bool, seed: int) -> Policy:
@@ -39,12 +39,7 @@ def critic_select(agent: GADDPG, k: int, sigma: float, use_target: bool, seed: i
             if k == 1:
                 return mu[0].numpy()
             eps = sigma * torch.randn(k - 1, mu.shape[1], generator=gen)
-            cand = torch.cat([mu, (mu + eps).clamp(-1.0, 1.0)])
-            many = PointObs(o.points.expand(k, -1, -1), o.time_left.expand(k, -1),
-                            None if o.gripper_points is None
-                            else o.gripper_points.expand(k, -1, -1))
-            q = critic(many, cand).min(dim=0).values  # (K,)
-            return cand[int(q.argmax())].numpy()
+            return critic_pick(critic, o, mu, eps).numpy()
     return act
 
 

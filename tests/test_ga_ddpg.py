@@ -351,6 +351,19 @@ def test_one_short_training_run_end_to_end(tmp_path) -> None:
     assert "success_rate" in result
 
 
+def test_probes_run_end_to_end_and_are_logged(tmp_path) -> None:
+    pytest.importorskip("pybullet")
+    import csv
+
+    import tdrl
+
+    tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
+               **(TINY | dict(probe_prob=1.0, expert_drive_prob=0.0)))
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    shares = [float(r["train/probe_share"]) for r in rows if r.get("train/probe_share")]
+    assert shares and all(s == 1.0 for s in shares)  # every learner step probed
+
+
 def test_expert_tilts_reach_the_expert_and_its_goal_set(tmp_path, monkeypatch) -> None:
     pytest.importorskip("pybullet")
     import tdrl

@@ -302,3 +302,75 @@ def test_model_selection_must_not_use_the_held_out_split() -> None:
         gd.Config(select_episodes=10, select_every=0)
     with pytest.raises(gd.ConfigError, match="not an object split"):
         gd.Config(select_episodes=10, select_split="val")
+
+
+class _NearestQ(torch.nn.Module):
+    """A stand-in critic: twin Q = −‖a − a_best‖² (the second head 0.1 lower), whatever s."""
+
+    def __init__(self, a_best: torch.Tensor):
+        super().__init__()
+        self.a_best = a_best
+
+    def forward(self, obs: PointObs, act: torch.Tensor) -> torch.Tensor:
+        q = -((act - self.a_best) ** 2).sum(dim=1)
+        return torch.stack([q, q - 0.1])
+
+
+def _obs() -> dict[str, np.ndarray]:
+    return {"points": 0.1 * np.ones((10, 3), np.float32), "time_left": np.ones(1, np.float32),
+            "gripper_points": geo.gripper_control_points().astype(np.float32)}
+
+
+def test_critic_pick_returns_the_best_rated_candidate_and_never_rates_below_mu() -> None:
+    from tdrl.grasp_data import obs_to_tensors
+
+    a_best = torch.tensor([0.5, -0.5, 0.2, 0.0, 0.1, -0.1])
+    critic, o = _NearestQ(a_best), obs_to_tensors(_obs())
+    mu = torch.zeros(1, 6)
+    eps = 0.3 * torch.randn(15, 6, generator=torch.Generator().manual_seed(0))
+    picked = gd.critic_pick(critic, o, mu, eps)
+    cands = torch.cat([mu, (mu + eps).clamp(-1, 1)])
+    want = cands[((cands - a_best) ** 2).sum(dim=1).argmin()]
+    torch.testing.assert_close(picked, want)
+    assert ((picked - a_best) ** 2).sum() < (a_best ** 2).sum()  # better than μ itself
+    # candidates are clipped into the action box; with no better candidate μ stays
+    far = gd.critic_pick(_NearestQ(torch.full((6,), 5.0)), o, mu, torch.full((3, 6), 4.0))
+    torch.testing.assert_close(far, torch.ones(6))
+    torch.testing.assert_close(gd.critic_pick(_NearestQ(torch.zeros(6)), o, mu, eps), mu[0])
+
+
+def test_probe_policy_probes_at_its_rate_with_its_own_generator_only() -> None:
+    agent = _agent(probe_prob=0.5)
+    a_best = torch.tensor([0.9, 0.9, -0.9, 0.9, -0.9, 0.9])
+    agent.critic = _NearestQ(a_best)
+    obs, mu = _obs(), agent.policy()(_obs())
+    # probe_prob 0: the learner's own action, and nothing drawn from the generator
+    gen = torch.Generator().manual_seed(1)
+    before = gen.get_state()
+    policy, taken = agent.probe_policy(0.0, 16, 0.1, gen)
+    np.testing.assert_array_equal(policy(obs), mu)
+    assert taken == [0] and torch.equal(gen.get_state(), before)
+    # probe_prob 1: every step the critic's pick; the global torch stream is untouched
+    global_before = torch.get_rng_state()
+    policy, taken = agent.probe_policy(1.0, 16, 0.3, torch.Generator().manual_seed(1))
+    acts = [policy(obs) for _ in range(5)]
+    assert taken == [5] and torch.equal(torch.get_rng_state(), global_before)
+    for a in acts:  # each pick rated at least as high as μ(s), and not μ(s) here
+        assert ((a - a_best.numpy()) ** 2).sum() < ((mu - a_best.numpy()) ** 2).sum()
+    # probe_prob 0.5: about half of the steps, reproducibly from the generator's seed
+    counts = []
+    for _ in range(2):
+        policy, taken = agent.probe_policy(0.5, 4, 0.1, torch.Generator().manual_seed(7))
+        for _ in range(200):
+            policy(obs)
+        counts.append(taken[0])
+    assert counts[0] == counts[1] and 70 < counts[0] < 130
+
+
+def test_probe_config_checks() -> None:
+    with pytest.raises(gd.ConfigError, match="probe_prob"):
+        gd.Config(probe_prob=1.5)
+    with pytest.raises(gd.ConfigError, match="probe_candidates"):
+        gd.Config(probe_prob=0.1, probe_candidates=1)
+    with pytest.raises(gd.ConfigError, match="use_rl"):
+        gd.Config(probe_prob=0.1, use_rl=False)

@@ -45,7 +45,7 @@ from tdrl.envs.grasp.expert import DartNoise, ExpertConfig, GraspExpert
 from tdrl.envs.grasp.objects import SPLITS
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
-from tdrl.grasp_data import GraspBatch, GraspReplay, MixedSampler, obs_to_tensors, rollout
+from tdrl.grasp_data import GraspBatch, GraspReplay, MixedSampler, PointObs, obs_to_tensors, rollout
 from tdrl.logger import Progress
 from tdrl.nets import polyak_update
 from tdrl.pointnet import GraspActor, GraspCritic
@@ -207,6 +207,19 @@ def conservative_penalty(q_off: torch.Tensor, q_data: torch.Tensor) -> torch.Ten
     return (q_off.mean(dim=1) - q_data.mean(dim=1)).sum()
 
 
+def critic_pick(critic: torch.nn.Module, obs: PointObs, mu: torch.Tensor, eps: torch.Tensor
+                ) -> torch.Tensor:
+    """argmax over {μ, μ + ε_1, …, μ + ε_{K−1}} (clipped to [−1, 1]) of min_i Q_φi(s, ·):
+    the action a critic rates best near μ(s). obs a batch of one, mu (1, 6), eps (K − 1, 6);
+    returns (6,). Candidate 0 is μ itself, so the pick never rates below it."""
+    cand = torch.cat([mu, (mu + eps).clamp(-1.0, 1.0)])
+    k = len(cand)
+    many = PointObs(obs.points.expand(k, -1, -1), obs.time_left.expand(k, -1),
+                    None if obs.gripper_points is None else obs.gripper_points.expand(k, -1, -1))
+    q = critic(many, cand).min(dim=0).values  # (K,)
+    return cand[int(q.argmax())]
+
+
 # ---- config ------------------------------------------------------------------------------
 
 
@@ -343,6 +356,20 @@ class Config:
     actor's −λQ term follows that gradient. 0 turns it off (the paper's critic)."""
     conservative_sigma: float = 0.1
     """σ of ν's Gaussian perturbation of μ_θ(s) (conservative_alpha)."""
+    probe_prob: float = 0.0
+    """Critic-guided probes (not in the paper): on learner-driven online episodes, each step
+    with this probability executes the critic's favourite of `probe_candidates` actions around
+    μ_θ(s) (`critic_pick`: μ_θ(s) and μ_θ(s) + N(0, probe_sigma²), scored by min_i Q_φi)
+    instead of μ_θ(s); the DAgger label of the step stays the expert's. The critic's best of 16
+    at σ = 0.1 succeeds less often than μ(s) (RESULTS sessions 7 and 8): its over-estimates sit
+    on actions no episode tried. A probe tries them, followed by the learner's own recovery, so
+    the real outcome enters D_online and TD corrects Q where the −λQ gradient pointed wrong.
+    The decisions and candidates come from a generator seeded per episode (stream 3), so the
+    rest of the run draws the same numbers as without probes. 0: μ_θ(s) at every step."""
+    probe_candidates: int = 16
+    """K: candidates a probe scores, μ_θ(s) included."""
+    probe_sigma: float = 0.1
+    """σ of the candidates' Gaussian perturbation of μ_θ(s) (normalised action units)."""
     target_noise: float = 0.2
     """σ̃ of TD3's target policy smoothing noise."""
     noise_clip: float = 0.5
@@ -391,6 +418,12 @@ class Config:
         if self.actor_aux_weight < 0.0:
             raise ConfigError(f"actor_aux_weight must be >= 0, got {self.actor_aux_weight}; pass "
                               f"--actor-aux-weight 0.25")
+        if not 0.0 <= self.probe_prob <= 1.0 or self.probe_candidates < 2 or self.probe_sigma <= 0:
+            raise ConfigError(f"probe_prob must be in [0, 1], probe_candidates >= 2 and "
+                              f"probe_sigma > 0, got {self.probe_prob}, {self.probe_candidates} "
+                              f"and {self.probe_sigma}; pass --probe-prob 0.1")
+        if self.probe_prob > 0.0 and not self.use_rl:
+            raise ConfigError("probe_prob > 0 needs the critic (use_rl: true); pass --probe-prob 0")
         if self.conservative_alpha < 0.0 or self.conservative_sigma <= 0.0:
             raise ConfigError(f"conservative_alpha must be >= 0 and conservative_sigma > 0, got "
                               f"{self.conservative_alpha} and {self.conservative_sigma}; pass "
@@ -580,6 +613,28 @@ class GADDPG:
             return a.cpu().numpy()
         return act
 
+    def probe_policy(self, prob: float, candidates: int, sigma: float, gen: torch.Generator,
+                     noise: float = 0.0) -> tuple[Policy, list[int]]:
+        """The learner's online policy with critic-guided probes (Config.probe_prob): at each
+        step, with probability `prob`, the critic's pick of `candidates` actions around μ_θ(s)
+        (`critic_pick` with the online critic φ, whose gradient the actor follows) instead of
+        μ_θ(s) (+ `noise`). Probe decisions and candidates draw only from `gen`. Also returns
+        a one-element list counting the probes taken."""
+        base, taken = self.policy(noise), [0]
+        device = self.control_points.device
+
+        def act(obs: dict[str, np.ndarray]) -> np.ndarray:
+            a = base(obs)
+            if prob <= 0.0 or float(torch.rand((), generator=gen)) >= prob:
+                return a
+            eps = sigma * torch.randn(candidates - 1, a.shape[-1], generator=gen)
+            with torch.no_grad():
+                mu = torch.as_tensor(a, device=device)[None]
+                picked = critic_pick(self.critic, obs_to_tensors(obs, device), mu, eps.to(device))
+            taken[0] += 1
+            return picked.cpu().numpy()
+        return act, taken
+
     _MODULES = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
 
     def state_dict(self) -> dict[str, Any]:
@@ -712,7 +767,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     next_eval = ((step // cfg.eval_every + 1) * cfg.eval_every
                  if cfg.eval_every and cfg.eval_episodes else 0)
     stats: dict[str, list[float]] = {"train/episode_return": [], "train/episode_length": [],
-                                     "train/learner_success": [], "train/expert_success": []}
+                                     "train/learner_success": [], "train/expert_success": [],
+                                     "train/probe_share": []}
 
     def next_round(after: int) -> int:
         """The first validation round (select_from + k · select_every) after step `after`."""
@@ -727,9 +783,17 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     while step < cfg.total_steps:
         if cfg.online:
             expert_drives = rng.random() < cfg.expert_drive_prob
-            policy = None if expert_drives else agent.policy(cfg.action_noise if cfg.use_rl else 0.0)
-            ep = rollout(env, expert, episode_seed(cfg.seed, counters["online_episodes"], 0), rng,
-                         policy, dart, cfg.dagger, cfg.hindsight, cfg.dagger_label)
+            i = counters["online_episodes"]
+            policy, probes = None, [0]
+            if not expert_drives:
+                # probe draws come from their own per-episode stream (3): the run's rng and
+                # torch's global stream see the same numbers as without probes
+                gen = torch.Generator().manual_seed(episode_seed(cfg.seed, i, 3))
+                policy, probes = agent.probe_policy(cfg.probe_prob, cfg.probe_candidates,
+                                                    cfg.probe_sigma, gen,
+                                                    cfg.action_noise if cfg.use_rl else 0.0)
+            ep = rollout(env, expert, episode_seed(cfg.seed, i, 0), rng, policy, dart,
+                         cfg.dagger, cfg.hindsight, cfg.dagger_label)
             d_online.add_episode(ep)
             counters["online_episodes"] += 1
             n_steps = len(ep)
@@ -737,6 +801,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
             stats["train/episode_length"].append(n_steps)
             stats["train/expert_success" if expert_drives else "train/learner_success"].append(
                 float(ep.success))
+            if not expert_drives and cfg.probe_prob > 0.0:
+                stats["train/probe_share"].append(probes[0] / n_steps)
         else:
             n_steps = min(25, cfg.total_steps - step)
         if cfg.online_lr_decay:  # from the step this episode began at, so resumes agree
