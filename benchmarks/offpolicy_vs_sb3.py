@@ -33,6 +33,7 @@ import torch
 
 import tdrl
 from tdrl.evaluation import evaluate_policy
+from tdrl.utils import cpu_supports_bf16
 
 
 def matched(algo: str, steps: int, learning_starts: int,
@@ -202,10 +203,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256],
                         help="hidden widths of every actor and critic")
-    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"],
+    parser.add_argument("--precisions", nargs="+",
+                        default=["fp32", "bf16"] if cpu_supports_bf16() else ["fp32"],
                         choices=["fp32", "bf16"],
                         help="tdrl's --precision for its updates' matrix products; each is run "
-                             "against the same SB3 run (SB3 always runs as it ships: fp32)")
+                             "against the same SB3 run (SB3 always runs as it ships: fp32); "
+                             "bf16 only on CPUs with oneDNN bf16 (AVX-512 or AMX)")
     parser.add_argument("--csv", type=Path, default=None, help="append one row per run here")
     parser.add_argument("--profile", action="store_true",
                         help="only time tdrl's products and updates (fp32, bf16, without descend) and "

@@ -8,12 +8,13 @@ import pytest
 import torch
 
 import tdrl
+from tdrl import utils
 from tdrl.algos import sac
 from tdrl.errors import ConfigError, UserError
-from tdrl.utils import flush_denormals, matmul_precision, resolve_precision
+from tdrl.utils import cpu_supports_bf16, flush_denormals, matmul_precision, resolve_precision
 
-needs_bf16 = pytest.mark.skipif(not hasattr(torch.backends.mkldnn, "matmul"),
-                                reason="this torch has no oneDNN bf16 matmul mode")
+needs_bf16 = pytest.mark.skipif(not cpu_supports_bf16(),
+                                reason="no oneDNN bf16 matmul on this torch and CPU (AVX2 only)")
 
 
 @needs_bf16
@@ -55,6 +56,14 @@ def test_auto_is_fp32_off_the_cpu_and_bf16_is_refused_there() -> None:
     assert resolve_precision("fp32", torch.device("cpu")) == "fp32"
     with pytest.raises(UserError, match="--precision fp32"):
         resolve_precision("bf16", torch.device("cuda"))
+
+
+def test_bf16_is_refused_on_a_cpu_without_bf16(monkeypatch) -> None:
+    monkeypatch.setattr(utils, "cpu_supports_bf16", lambda: False)
+    with pytest.raises(UserError, match="this one has none; use --precision fp32"):
+        resolve_precision("bf16", torch.device("cpu"))
+    monkeypatch.setattr(utils, "cpu_has_fast_bf16", lambda: False)
+    assert resolve_precision("auto", torch.device("cpu")) == "fp32"
 
 
 def test_unknown_precision_is_a_config_error() -> None:

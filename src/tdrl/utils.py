@@ -54,6 +54,15 @@ def cpu_has_fast_bf16() -> bool:
     return bool(probe())
 
 
+def cpu_supports_bf16() -> bool:
+    """True where oneDNN can run float32 products with bfloat16 inputs on this CPU (AVX-512 or
+    AMX). Elsewhere (e.g. an AVX2-only CPU) its bf16 matmul mode is silently ignored."""
+    probe = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)  # private
+    if probe is None or not hasattr(torch.backends.mkldnn, "matmul"):
+        return False
+    return bool(probe())
+
+
 def resolve_precision(precision: str, device: torch.device) -> str:
     """`auto` → `bf16` on a CPU with AMX, else `fp32`; refuse `bf16` where it cannot apply."""
     if precision == "auto":
@@ -62,6 +71,10 @@ def resolve_precision(precision: str, device: torch.device) -> str:
         raise UserError(f"--precision bf16 runs on the CPU with a torch whose oneDNN has a "
                         f"bf16 matmul mode (torch.backends.mkldnn.matmul), not on {device} with "
                         f"torch {torch.__version__}; use --precision fp32")
+    if precision == "bf16" and not cpu_supports_bf16():
+        # the mode would be ignored: the run would be float32 while its config says bf16
+        raise UserError("--precision bf16 needs a CPU with bfloat16 support in oneDNN (AVX-512 "
+                        "or AMX), and this one has none; use --precision fp32 (or auto)")
     return precision
 
 
