@@ -78,8 +78,7 @@ def test_flush_denormals_flushes_inside_only() -> None:
     assert (tiny * 1.0).item() > 0.0
 
 
-@needs_bf16
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=needs_bf16)])
 def test_sac_learns_in_either_precision(precision: str, tmp_path: Path) -> None:
     from test_offpolicy_train import ENV_ID, FAST  # registers the tiny env
 

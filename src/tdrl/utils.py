@@ -45,22 +45,18 @@ def set_threads(threads: int) -> None:
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
-def cpu_has_fast_bf16() -> bool:
-    """True on CPUs whose matrix units multiply bfloat16 natively (Intel AMX: Sapphire Rapids
-    and later), where oneDNN runs a 256x256 float32 product with bfloat16 inputs ~2.5-4x faster."""
-    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private: absent in some torch
-    if probe is None or not hasattr(torch.backends.mkldnn, "matmul"):
-        return False
-    return bool(probe())
-
-
 def cpu_supports_bf16() -> bool:
     """True where oneDNN can run float32 products with bfloat16 inputs on this CPU (AVX-512 or
     AMX). Elsewhere (e.g. an AVX2-only CPU) its bf16 matmul mode is silently ignored."""
     probe = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)  # private
-    if probe is None or not hasattr(torch.backends.mkldnn, "matmul"):
-        return False
-    return bool(probe())
+    return probe is not None and hasattr(torch.backends.mkldnn, "matmul") and bool(probe())
+
+
+def cpu_has_fast_bf16() -> bool:
+    """True on CPUs whose matrix units multiply bfloat16 natively (Intel AMX: Sapphire Rapids
+    and later), where oneDNN runs a 256x256 float32 product with bfloat16 inputs ~2.5-4x faster."""
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private: absent in some torch
+    return probe is not None and cpu_supports_bf16() and bool(probe())
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
