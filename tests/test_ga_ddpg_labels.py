@@ -367,10 +367,36 @@ def test_probe_policy_probes_at_its_rate_with_its_own_generator_only() -> None:
     assert counts[0] == counts[1] and 70 < counts[0] < 130
 
 
+class _NoCritic(torch.nn.Module):
+    def forward(self, *args: object) -> torch.Tensor:
+        raise AssertionError("random probes must not ask the critic")
+
+
+def test_random_probes_draw_uniformly_from_the_same_candidates_without_the_critic() -> None:
+    agent = _agent(use_rl=False, probe_prob=1.0, probe_pick="random")
+    agent.critic = _NoCritic()
+    obs, mu = _obs(), agent.policy()(_obs())
+    policy, taken = agent.probe_policy(1.0, 4, 0.3, torch.Generator().manual_seed(3),
+                                       pick="random")
+    acts = [policy(obs) for _ in range(400)]
+    assert taken == [400]
+    # replay the generator: each step draws (decision, K − 1 perturbations, index), in that order
+    gen, picks = torch.Generator().manual_seed(3), []
+    for a in acts:
+        torch.rand((), generator=gen)
+        eps = 0.3 * torch.randn(3, 6, generator=gen)
+        k = int(torch.randint(4, (), generator=gen))
+        want = mu if k == 0 else np.clip(mu + eps[k - 1].numpy(), -1.0, 1.0)
+        np.testing.assert_allclose(a, want, rtol=0, atol=1e-7)
+        picks.append(k)
+    assert all(70 < picks.count(k) < 130 for k in range(4))  # uniform over μ and the 3 others
+
+
 def test_probe_config_checks() -> None:
     with pytest.raises(gd.ConfigError, match="probe_prob"):
         gd.Config(probe_prob=1.5)
     with pytest.raises(gd.ConfigError, match="probe_candidates"):
         gd.Config(probe_prob=0.1, probe_candidates=1)
-    with pytest.raises(gd.ConfigError, match="use_rl"):
+    with pytest.raises(gd.ConfigError, match="probe-pick random"):
         gd.Config(probe_prob=0.1, use_rl=False)
+    gd.Config(probe_prob=0.1, use_rl=False, probe_pick="random")  # the control needs no critic

@@ -370,6 +370,10 @@ class Config:
     """K: candidates a probe scores, μ_θ(s) included."""
     probe_sigma: float = 0.1
     """σ of the candidates' Gaussian perturbation of μ_θ(s) (normalised action units)."""
+    probe_pick: Literal["critic", "random"] = "critic"
+    """How a probe chooses among its candidates: the critic's favourite (`critic_pick`), or one
+    drawn uniformly (a control: the same off-path states and DAgger labels without the critic's
+    choice; needs no critic, so it also runs with use_rl: false)."""
     target_noise: float = 0.2
     """σ̃ of TD3's target policy smoothing noise."""
     noise_clip: float = 0.5
@@ -422,8 +426,9 @@ class Config:
             raise ConfigError(f"probe_prob must be in [0, 1], probe_candidates >= 2 and "
                               f"probe_sigma > 0, got {self.probe_prob}, {self.probe_candidates} "
                               f"and {self.probe_sigma}; pass --probe-prob 0.1")
-        if self.probe_prob > 0.0 and not self.use_rl:
-            raise ConfigError("probe_prob > 0 needs the critic (use_rl: true); pass --probe-prob 0")
+        if self.probe_prob > 0.0 and self.probe_pick == "critic" and not self.use_rl:
+            raise ConfigError("critic-picked probes need the critic (use_rl: true); pass "
+                              "--probe-pick random or --probe-prob 0")
         if self.conservative_alpha < 0.0 or self.conservative_sigma <= 0.0:
             raise ConfigError(f"conservative_alpha must be >= 0 and conservative_sigma > 0, got "
                               f"{self.conservative_alpha} and {self.conservative_sigma}; pass "
@@ -614,12 +619,13 @@ class GADDPG:
         return act
 
     def probe_policy(self, prob: float, candidates: int, sigma: float, gen: torch.Generator,
-                     noise: float = 0.0) -> tuple[Policy, list[int]]:
-        """The learner's online policy with critic-guided probes (Config.probe_prob): at each
-        step, with probability `prob`, the critic's pick of `candidates` actions around μ_θ(s)
-        (`critic_pick` with the online critic φ, whose gradient the actor follows) instead of
-        μ_θ(s) (+ `noise`). Probe decisions and candidates draw only from `gen`. Also returns
-        a one-element list counting the probes taken."""
+                     noise: float = 0.0, pick: str = "critic") -> tuple[Policy, list[int]]:
+        """The learner's online policy with probes (Config.probe_prob): at each step, with
+        probability `prob`, one of `candidates` actions around μ_θ(s) (+ `noise`) instead of
+        μ_θ(s) (+ `noise`): with pick "critic" the online critic φ's favourite (`critic_pick`,
+        the critic whose gradient the actor follows), with "random" one drawn uniformly (the
+        control). Probe decisions and candidates draw only from `gen`, in the same order for
+        both picks. Also returns a one-element list counting the probes taken."""
         base, taken = self.policy(noise), [0]
         device = self.control_points.device
 
@@ -628,10 +634,13 @@ class GADDPG:
             if prob <= 0.0 or float(torch.rand((), generator=gen)) >= prob:
                 return a
             eps = sigma * torch.randn(candidates - 1, a.shape[-1], generator=gen)
+            taken[0] += 1
+            if pick == "random":
+                k = int(torch.randint(candidates, (), generator=gen))  # 0: μ itself
+                return a if k == 0 else np.clip(a + eps[k - 1].numpy(), -1.0, 1.0)
             with torch.no_grad():
                 mu = torch.as_tensor(a, device=device)[None]
                 picked = critic_pick(self.critic, obs_to_tensors(obs, device), mu, eps.to(device))
-            taken[0] += 1
             return picked.cpu().numpy()
         return act, taken
 
@@ -791,7 +800,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                 gen = torch.Generator().manual_seed(episode_seed(cfg.seed, i, 3))
                 policy, probes = agent.probe_policy(cfg.probe_prob, cfg.probe_candidates,
                                                     cfg.probe_sigma, gen,
-                                                    cfg.action_noise if cfg.use_rl else 0.0)
+                                                    cfg.action_noise if cfg.use_rl else 0.0,
+                                                    cfg.probe_pick)
             ep = rollout(env, expert, episode_seed(cfg.seed, i, 0), rng, policy, dart,
                          cfg.dagger, cfg.hindsight, cfg.dagger_label)
             d_online.add_episode(ep)
