@@ -619,7 +619,8 @@ class GADDPG:
         return act
 
     def probe_policy(self, prob: float, candidates: int, sigma: float, gen: torch.Generator,
-                     noise: float = 0.0, pick: str = "critic") -> tuple[Policy, list[int]]:
+                     noise: float = 0.0, pick: Literal["critic", "random"] = "critic"
+                     ) -> tuple[Policy, list[int]]:
         """The learner's online policy with probes (Config.probe_prob): at each step, with
         probability `prob`, one of `candidates` actions around μ_θ(s) (+ `noise`) instead of
         μ_θ(s) (+ `noise`): with pick "critic" the online critic φ's favourite (`critic_pick`,
