@@ -365,7 +365,9 @@ class Config:
     on actions no episode tried. A probe tries them, followed by the learner's own recovery, so
     the real outcome enters D_online and TD corrects Q where the −λQ gradient pointed wrong.
     The decisions and candidates come from a generator seeded per episode (stream 3), so the
-    rest of the run draws the same numbers as without probes. 0: μ_θ(s) at every step."""
+    rest of the run draws the same numbers as without probes. 0: μ_θ(s) at every step.
+    `probe_pick` random takes a uniform candidate instead (the control); session 12 measured
+    it level with the critic's pick in GA-DDPG (RESULTS)."""
     probe_candidates: int = 16
     """K: candidates a probe scores, μ_θ(s) included."""
     probe_sigma: float = 0.1
