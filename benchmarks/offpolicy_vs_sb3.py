@@ -208,7 +208,7 @@ def main() -> None:
                         choices=["fp32", "bf16"],
                         help="tdrl's --precision for its updates' matrix products; each is run "
                              "against the same SB3 run (SB3 always runs as it ships: fp32); "
-                             "bf16 only on CPUs with oneDNN bf16 (AVX-512 or AMX)")
+                             "bf16 only where oneDNN multiplies in bf16 (AVX512-BF16 or AMX)")
     parser.add_argument("--csv", type=Path, default=None, help="append one row per run here")
     parser.add_argument("--profile", action="store_true",
                         help="only time tdrl's products and updates (fp32, bf16, without descend) and "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ from tdrl.errors import ConfigError, UserError
 from tdrl.utils import cpu_supports_bf16, flush_denormals, matmul_precision, resolve_precision
 
 needs_bf16 = pytest.mark.skipif(not cpu_supports_bf16(),
-                                reason="no oneDNN bf16 matmul on this torch and CPU (AVX2 only)")
+                                reason="oneDNN does not multiply in bf16 on this torch and CPU")
 
 
 @needs_bf16
@@ -60,10 +61,23 @@ def test_auto_is_fp32_off_the_cpu_and_bf16_is_refused_there() -> None:
 
 def test_bf16_is_refused_on_a_cpu_without_bf16(monkeypatch) -> None:
     monkeypatch.setattr(utils, "cpu_supports_bf16", lambda: False)
-    with pytest.raises(UserError, match="this one has none; use --precision fp32"):
+    with pytest.raises(UserError, match="this one does not; use --precision fp32"):
         resolve_precision("bf16", torch.device("cpu"))
     monkeypatch.setattr(utils, "cpu_has_fast_bf16", lambda: False)
     assert resolve_precision("auto", torch.device("cpu")) == "fp32"
+
+
+def test_bf16_support_is_decided_by_a_product_not_by_the_cpu_flag(monkeypatch) -> None:
+    # an AVX-512F Xeon without AVX512-BF16 reports oneDNN bf16 support, yet ignores the mode:
+    # its products come out in float32, which a block that changes nothing stands in for here
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)
+    monkeypatch.setattr(utils, "matmul_precision", lambda precision: contextlib.nullcontext())
+    utils.cpu_supports_bf16.cache_clear()
+    try:
+        assert not utils.cpu_supports_bf16()
+        assert not utils.cpu_has_fast_bf16()
+    finally:
+        utils.cpu_supports_bf16.cache_clear()  # the real answer again for the other tests
 
 
 def test_unknown_precision_is_a_config_error() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import functools
 import os
 import random
 from collections.abc import Iterable, Iterator
@@ -45,11 +46,23 @@ def set_threads(threads: int) -> None:
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
+@functools.cache
 def cpu_supports_bf16() -> bool:
-    """True where oneDNN can run float32 products with bfloat16 inputs on this CPU (AVX-512 or
-    AMX). Elsewhere (e.g. an AVX2-only CPU) its bf16 matmul mode is silently ignored."""
+    """True where oneDNN really runs float32 products with bfloat16 inputs on this CPU.
+
+    Decided by doing one such product, because oneDNN's own flag misleads: an AVX-512F CPU
+    without AVX512-BF16 or AMX reports bf16 support, yet the bf16 matmul mode is silently
+    ignored there (its products come out in float32), as on an AVX2-only CPU.
+    """
     probe = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)  # private
-    return probe is not None and hasattr(torch.backends.mkldnn, "matmul") and bool(probe())
+    if probe is None or not hasattr(torch.backends.mkldnn, "matmul") or not bool(probe()):
+        return False
+    # 1 + 2^-10 has no bfloat16 form (8 significant bits): rounded to 1, every entry of the
+    # product is exactly 256 instead of 256 (1 + 2^-10)^2 in float32
+    a = torch.full((64, 256), 1.0 + 2.0**-10)
+    with matmul_precision("bf16"):
+        low = a @ a.t()
+    return not torch.equal(low, a @ a.t())
 
 
 def cpu_has_fast_bf16() -> bool:
@@ -69,8 +82,9 @@ def resolve_precision(precision: str, device: torch.device) -> str:
                         f"torch {torch.__version__}; use --precision fp32")
     if precision == "bf16" and not cpu_supports_bf16():
         # the mode would be ignored: the run would be float32 while its config says bf16
-        raise UserError("--precision bf16 needs a CPU with bfloat16 support in oneDNN (AVX-512 "
-                        "or AMX), and this one has none; use --precision fp32 (or auto)")
+        raise UserError("--precision bf16 needs a CPU whose oneDNN multiplies in bfloat16 "
+                        "(AVX512-BF16 or AMX), and this one does not; use --precision fp32 "
+                        "(or auto)")
     return precision
 
 
