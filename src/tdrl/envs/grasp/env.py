@@ -23,7 +23,9 @@ import numpy as np
 import pybullet as pb
 
 from tdrl.envs.grasp import geometry as geo
+from tdrl.envs.grasp.motion import MOTIONS, HandoverConfig, HandoverMotion
 from tdrl.envs.grasp.objects import SPLITS, ObjectSpec, data_path, object_split
+from tdrl.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,16 @@ class GraspConfig:
     """Voxel edge used to de-duplicate the accumulated world-frame cloud, metres."""
     render_size: tuple[int, int] = (320, 240)
     """Width and height of ``render()``'s third-person RGB frame."""
+    motion: str = "none"
+    """``none``: the object rests on the table. ``handover``: a hand carries it along a smooth
+    random path until the fingers have closed, then lets go (`motion.HandoverMotion`)."""
+    handover_speed: tuple[float, float] = (0.02, 0.05)
+    """``motion="handover"``: range of each move's mean speed, m/s (peak 1.875× the mean)."""
+    handover_reach: float = 0.08
+    """``motion="handover"``: largest horizontal distance from the start, metres."""
+    objects: str | None = None
+    """A folder or glob of the user's ``.urdf`` files or ``.obj`` meshes; replaces ``split``'s
+    objects (`user_objects.load_user_objects`)."""
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -81,6 +93,14 @@ class GraspConfig:
                              "10–120")
         if self.max_translation <= 0.0 or self.max_rotation_deg <= 0.0:
             raise ValueError("max_translation and max_rotation_deg must be positive step bounds")
+        if self.motion not in MOTIONS:
+            raise ValueError(f"motion={self.motion!r} is unknown; use one of {', '.join(MOTIONS)}")
+        self.handover_config()  # validates the handover fields
+
+    def handover_config(self) -> HandoverConfig:
+        """The trajectory parameters of ``motion="handover"``."""
+        return HandoverConfig(speed=tuple(self.handover_speed),  # type: ignore[arg-type]
+                              reach=float(self.handover_reach))
 
 
 # ----- the simulator: everything that talks to PyBullet lives below, up to PandaGraspEnv -----
@@ -207,8 +227,9 @@ class PandaKinematics:
 class PandaScene:
     """Table, Panda and one object in a private PyBullet DIRECT client."""
 
-    def __init__(self, split: str, camera_size: int, camera_fov: float, substeps: int) -> None:
-        self.objects = object_split(split)
+    def __init__(self, split: str, camera_size: int, camera_fov: float, substeps: int,
+                 objects: tuple[ObjectSpec, ...] | None = None) -> None:
+        self.objects = object_split(split) if objects is None else objects
         self.substeps = substeps
         self.bullet = BulletClient()
         self._data = data_path()
@@ -225,6 +246,12 @@ class PandaScene:
         self.object_name = ""
         self.object_scale = 1.0
         self.rest_height = 0.0
+        # a hand carrying the object (motion="handover"): its path, the object's pose and box
+        # centre when the carry began, and the time since then (seconds of simulation)
+        self._motion: HandoverMotion | None = None
+        self._motion_start = np.eye(4)
+        self._motion_centre = np.zeros(3)
+        self.motion_time = 0.0
 
     # ----- episode set-up -----
     def reset(self, rng: np.random.Generator, start_distance: tuple[float, float], cone: float,
@@ -234,7 +261,8 @@ class PandaScene:
         # joints and motors are reset, so a seed replays exactly whatever ran before (tested).
         if self.robot < 0:
             self._build_world()
-        while True:
+        self._motion = None  # the hand of the previous episode lets go
+        for _ in range(200):  # a built-in object needs a few tries; a user's may never settle
             spec = self.objects[int(rng.integers(len(self.objects)))]
             scale = float(rng.uniform(*spec.scale))
             for _ in range(3):
@@ -242,6 +270,42 @@ class PandaScene:
                         rng, start_distance, cone, jitter):
                     self.object_name, self.object_scale = spec.name, scale
                     return
+        raise UserError(f"no object of {', '.join(o.name for o in self.objects[:5])}"
+                        f"{' …' if len(self.objects) > 5 else ''} came to rest upright within "
+                        "reach in 600 tries; pass objects with a flat base that fit the gripper")
+
+    # ----- a hand carrying the object (motion="handover") -----
+    def carry(self, motion: HandoverMotion) -> None:
+        """From now until `release_object`, hold the object on ``motion``'s path (kinematic:
+        its pose and velocity are set after every physics step)."""
+        self._motion = motion
+        self._motion_start = self.object_pose()
+        self._motion_centre = self.object_centre()
+        self.motion_time = 0.0
+
+    @property
+    def carried(self) -> bool:
+        """Is a hand holding the object?"""
+        return self._motion is not None
+
+    def carried_pose(self, t: float) -> np.ndarray:
+        """T_world_object (4, 4) where the hand holds the object at time ``t`` (seconds)."""
+        if self._motion is None:
+            raise RuntimeError("the object is not carried")
+        return self._motion.pose(self._motion_start, self._motion_centre, t)[0]
+
+    def release_object(self) -> None:
+        """The hand lets go; the object keeps its velocity and obeys physics from now on."""
+        self._motion = None
+
+    def _carry_step(self) -> None:
+        assert self._motion is not None
+        self.motion_time += 1.0 / 240.0
+        pose, linear, angular = self._motion.pose(self._motion_start, self._motion_centre,
+                                                  self.motion_time)
+        pos, quat = geo.matrix_to_pose(pose)
+        self.bullet.resetBasePositionAndOrientation(self.object, pos, quat)
+        self.bullet.resetBaseVelocity(self.object, linear, angular)
 
     def _build_world(self) -> None:
         b = self.bullet
@@ -360,6 +424,8 @@ class PandaScene:
     def _simulate(self, steps: int) -> None:
         for _ in range(steps):
             self.bullet.stepSimulation()
+            if self._motion is not None:  # the hand overrides whatever physics did to it
+                self._carry_step()
 
     def move_ee_to(self, target: np.ndarray, fingers: float = 0.04, steps: int | None = None
                    ) -> None:
@@ -372,6 +438,10 @@ class PandaScene:
         arm = self.arm_positions()
         self._hold(arm, fingers=0.0)
         self._simulate(72)
+        if self._motion is not None:
+            # the hand lets go once the fingers are shut; the lift is measured from here
+            self.release_object()
+            self.rest_height = float(self.object_pose()[2, 3])
         start = self.ee_pose()
         for k in range(1, 7):
             target = start.copy()
@@ -468,7 +538,14 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             spaces["gripper_points"] = gym.spaces.Box(-1.0, 1.0, (6, 3), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
-        self.scene = PandaScene(cfg.split, cfg.camera_size, cfg.camera_fov, cfg.substeps)
+        objects = None
+        if cfg.objects is not None:
+            from tdrl.envs.grasp.user_objects import load_user_objects
+
+            objects = load_user_objects(cfg.objects)
+        self._handover = cfg.handover_config()
+        self.scene = PandaScene(cfg.split, cfg.camera_size, cfg.camera_fov, cfg.substeps,
+                                objects)
         self._world_points = np.zeros((0, 3))
         self._t = 0
         self._episode = 0
@@ -509,6 +586,8 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         # All randomness flows from self.np_random, so reset(seed=s) fixes the whole episode.
         self.scene.reset(self.np_random, cfg.start_distance, np.deg2rad(cfg.start_cone_deg),
                          np.deg2rad(cfg.start_jitter_deg))
+        if cfg.motion == "handover":  # drawn after the scene, so motion="none" draws as before
+            self.scene.carry(HandoverMotion(self._handover, self.np_random))
         self._t = 0
         self._episode += 1
         self._world_points = np.zeros((0, 3))

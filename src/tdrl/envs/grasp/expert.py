@@ -27,6 +27,9 @@ import numpy as np
 from tdrl.envs.grasp import geometry as geo
 from tdrl.envs.grasp.env import PandaGraspEnv
 
+REPLAN_MODES = ("always", "never")
+"""The valid values of `ExpertConfig.replan`."""
+
 
 @dataclass(frozen=True)
 class ExpertConfig:
@@ -54,6 +57,10 @@ class ExpertConfig:
     """Orientation error within which the EE heads into the grasp, degrees."""
     surface_rays: int = 400
     """Rays cast at the object to sample its surface (once per episode)."""
+    replan: Literal["always", "never"] = "always"
+    """``always``: re-read the object's pose at every call and follow it (closed loop, a
+    privileged upper bound when the object moves). ``never``: plan once, at the first call of
+    an episode, and execute that plan without looking at the object again (open loop)."""
 
     def __post_init__(self) -> None:
         if not self.tilts_deg or not all(0.0 <= t < 60.0 for t in self.tilts_deg):
@@ -62,6 +69,9 @@ class ExpertConfig:
             raise ValueError(f"max_width={self.max_width} must lie in (0, 0.08) m")
         if self.standoff <= 0.0 or self.grasp_depth <= 0.0:
             raise ValueError("standoff and grasp_depth must be positive distances in metres")
+        if self.replan not in REPLAN_MODES:
+            raise ValueError(f"replan={self.replan!r} is unknown; use one of "
+                             f"{', '.join(REPLAN_MODES)}")
 
 
 @dataclass(frozen=True)
@@ -215,6 +225,11 @@ class GraspExpert:
         self._solutions: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}  # IK
         self._current: int | None = None  # index of the grasp being executed
         self._pre_joints: tuple[float, ...] | None = None  # IK of its pre-grasp
+        # replan="never": the object's pose and box centre when the episode's plan was made,
+        # and the plan itself (world grasp, pre-grasp joints), fixed for the whole episode
+        self._plan_pose = np.eye(4)
+        self._plan_centre = np.zeros(3)
+        self._frozen: tuple[np.ndarray, tuple[float, ...] | None] | None = None
         self._pre = np.eye(4)
         self._pre[2, 3] = -self.config.standoff
 
@@ -235,7 +250,13 @@ class GraspExpert:
         self._grasps_obj = geo.invert(t_world_obj) @ grasps_world
         self._unreachable, self._solutions = {}, {}
         self._current = None
+        self._plan_pose, self._plan_centre, self._frozen = t_world_obj, centre, None
         self._episode = self.env.episode
+
+    def _object_pose(self) -> np.ndarray:
+        """The object pose the expert acts on: the current one, or with ``replan="never"``
+        the one it planned from."""
+        return self._plan_pose if self.config.replan == "never" else self.env.object_pose()
 
     def _feasible(self, index: int, grasp: np.ndarray, t_world_obj: np.ndarray
                   ) -> tuple[float, ...] | None:
@@ -275,7 +296,7 @@ class GraspExpert:
         """All candidate grasps (G, 4, 4) in the world frame at the object's current pose."""
         if self._episode != self.env.episode:
             self._plan()
-        return self.env.object_pose() @ self._grasps_obj
+        return self._object_pose() @ self._grasps_obj
 
     def chosen_grasp(self) -> np.ndarray:
         """T_world_grasp: the feasible grasp of the goal set nearest to the EE.
@@ -286,13 +307,25 @@ class GraspExpert:
         turns infeasible, so two almost equally near grasps cannot make the arm dither.
         """
         grasps = self.grasp_set()
+        if self._frozen is not None:  # replan="never": the plan made at the episode's start
+            grasp, self._pre_joints = self._frozen
+            return grasp
+        grasp = self._choose(grasps)
+        if self.config.replan == "never":
+            self._frozen = (grasp, self._pre_joints)
+        return grasp
+
+    def _choose(self, grasps: np.ndarray) -> np.ndarray:
+        """`chosen_grasp` among ``grasps`` (G, 4, 4); sets the pre-grasp joints it heads for."""
         self._pre_joints = None
         if len(grasps) == 0:  # nothing fits: aim straight down at the object's centre
             fallback = np.eye(4)
             fallback[:3, :3] = geo.frame_from_z_axis(np.array([0, 0, -1.0]), np.array([0, 1.0, 0]))
-            fallback[:3, 3] = self.env.scene.object_centre()
+            centre = self.env.scene.object_centre() if self.config.replan == "always" else (
+                self._plan_centre)
+            fallback[:3, 3] = centre
             return fallback
-        t_world_ee, t_world_obj = self.env.ee_pose(), self.env.object_pose()
+        t_world_ee, t_world_obj = self.env.ee_pose(), self._object_pose()
         hull = geo.gripper_hull_points()
         hull = np.concatenate([hull, hull - [0.0, 0.0, self.config.standoff]])  # and pre-grasp
         heights = np.einsum("gj,pj->gp", grasps[:, 2, :3], hull) + grasps[:, None, 2, 3]
