@@ -1,7 +1,9 @@
 """``tdrl grasp``: command-line tools for the grasping task.
 
 ``tdrl grasp expert --episodes N --split train|test|shapes [--seed S] [--noise σ] [--json]``
-rolls out the privileged expert and reports its success rate and speed.
+rolls out the privileged expert and reports its success rate and speed;
+``--env-kwargs motion=handover`` moves the object, ``--replan never`` makes the expert plan
+once (open loop), ``--objects PATH`` grasps the user's own ``.urdf`` / ``.obj`` files.
 ``tdrl grasp bench --episodes N [--num-points P] [--json]`` times the env alone (random
 actions drifting towards the object), separating step, reset and CPU time.
 ``tdrl grasp collect --episodes N --out DATA.npz [--split S] [--noise σ]`` writes expert
@@ -19,7 +21,23 @@ from typing import Any
 
 import numpy as np
 
+from tdrl.config import cli_converter
 from tdrl.envs.grasp.objects import SPLITS
+from tdrl.errors import UserError
+
+_REPLAN = ("always", "never")  # ExpertConfig.replan, without importing pybullet for --help
+
+
+def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags shared by `expert` and `collect`: env kwargs, the user's objects, the replanning."""
+    parser.add_argument("--env-kwargs", type=cli_converter("env_kwargs", dict), default={},
+                        metavar="K=V,...", help="env options, e.g. motion=handover (GraspConfig)")
+    parser.add_argument("--objects", default=None, metavar="PATH",
+                        help="grasp these objects instead of --split's: a folder or glob of "
+                             ".urdf files or .obj meshes")
+    parser.add_argument("--replan", default="always", help="always: the expert re-reads the "
+                        "object pose every step (closed loop); never: it plans once at reset "
+                        "and executes that plan (open loop)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -37,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="approach tilts of the goal set, degrees (default 0,20,35; 0: only "
                              "top-down grasps, as the GA-DDPG preset)")
     expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _scenario_arguments(expert)
     collect = sub.add_parser("collect", help="write expert demonstrations to a .npz dataset")
     collect.add_argument("--episodes", type=int, default=100, help="episodes to run (≥ 1)")
     collect.add_argument("--out", type=Path, required=True, help="the .npz file to write")
@@ -48,6 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     collect.add_argument("--gripper-points", action="store_true",
                          help="observe the gripper's control points too")
     collect.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _scenario_arguments(collect)
     bench = sub.add_parser("bench", help="time env steps and resets under random actions")
     bench.add_argument("--episodes", type=int, default=20, help="episodes to run (≥ 1)")
     bench.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
@@ -113,23 +133,55 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.noise < 0.0:
         return _user_error(f"--noise must be ≥ 0 (a standard deviation), got {args.noise}")
+    if args.replan not in _REPLAN:
+        return _user_error(f"unknown --replan {args.replan!r}; use one of {', '.join(_REPLAN)}")
+    try:
+        env_kwargs = _env_kwargs(args)
+        if args.command == "collect":
+            return _collect(args, env_kwargs)
+        return _expert(args, env_kwargs)
+    except UserError as e:  # e.g. none of --objects could be loaded
+        return _user_error(str(e))
 
-    if args.command == "collect":
-        return _collect(args)
 
+def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """--env-kwargs with --objects and --split folded in, checked against GraspConfig."""
+    from tdrl.envs.grasp.env import GraspConfig  # imports pybullet: only when used
+
+    kwargs = dict(args.env_kwargs)
+    if args.objects is not None:
+        kwargs["objects"] = args.objects
+    args.split = kwargs.pop("split", args.split)
+    if args.command == "collect":  # collect has its own flags for these two
+        kwargs.setdefault("include_gripper_points", args.gripper_points)
+    kwargs.setdefault("num_points", args.num_points)
+    try:
+        GraspConfig(split=args.split, **kwargs)
+    except TypeError as e:  # an unknown key
+        raise UserError(f"--env-kwargs {e}; the keys are GraspConfig's fields "
+                        "(docs/grasping.md), e.g. motion=handover") from e
+    except ValueError as e:
+        raise UserError(f"--env-kwargs: {e}") from e
+    return kwargs
+
+
+def _expert(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
     from tdrl.envs.grasp.expert import (  # imports pybullet: only when used
         ExpertConfig,
         run_expert_episodes,
     )
 
-    config = ExpertConfig()
+    config = ExpertConfig(replan=args.replan)
     if args.tilts_deg is not None:
         try:
-            config = ExpertConfig(tilts_deg=tuple(float(t) for t in args.tilts_deg.split(",")))
+            config = ExpertConfig(tilts_deg=tuple(float(t) for t in args.tilts_deg.split(",")),
+                                  replan=args.replan)
         except ValueError as e:  # not numbers, or out of range
             return _user_error(f"--tilts-deg {args.tilts_deg!r}: {e}; pass e.g. --tilts-deg 0,20")
     result = run_expert_episodes(args.split, args.episodes, args.seed, noise=args.noise,
-                                 expert=config, num_points=args.num_points)
+                                 expert=config, **env_kwargs)
+    result["replan"] = args.replan
+    result["env_kwargs"] = env_kwargs
     if args.json:
         print(json.dumps(result))
     else:
@@ -140,11 +192,21 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _collect(args: argparse.Namespace) -> int:
+def _collect(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
     from tdrl.envs.grasp.collect import collect_demonstrations, save_demonstrations
 
-    data = collect_demonstrations(args.episodes, args.split, args.seed, args.noise,
-                                  args.num_points, args.gripper_points, progress=not args.json)
+    plain = {"num_points": args.num_points, "include_gripper_points": args.gripper_points}
+    if env_kwargs == plain and args.replan == "always":
+        data = collect_demonstrations(args.episodes, args.split, args.seed, args.noise,
+                                      args.num_points, args.gripper_points,
+                                      progress=not args.json)
+    else:  # moving objects, the user's objects or the open-loop expert
+        from tdrl.envs.grasp.collect_options import collect_with_options
+        from tdrl.envs.grasp.expert import ExpertConfig
+
+        data = collect_with_options(args.episodes, args.split, args.seed, args.noise,
+                                    env_kwargs, ExpertConfig(replan=args.replan),
+                                    progress=not args.json)
     path = save_demonstrations(args.out, data)
     result = {"out": str(path), "episodes": args.episodes, "steps": len(data["rew"]),
               "success_rate": float(data["episode_success"].mean()), "split": args.split,

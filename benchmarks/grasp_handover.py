@@ -1,0 +1,121 @@
+"""Open-loop vs closed-loop grasping of moving objects on `tdrl/PandaGrasp-v0`'s test split.
+
+Runs each measurement as the exact `tdrl` command line that reproduces it and writes one JSON
+record per measurement to ``benchmarks/results/grasp/<name>.json``:
+
+    python benchmarks/grasp_handover.py                 # all of them, 200 episodes each
+    python benchmarks/grasp_handover.py --only expert_handover_never --episodes 50
+
+| name | what |
+|---|---|
+| expert_handover_never / _always | the expert planning once at reset / replanning every step, object handed over |
+| expert_static_never / _always | the same on resting objects (motion=none) |
+| ga_ddpg_handover | the shipped GA-DDPG policy, trained on resting objects, on moving ones |
+| ga_ddpg_static | the shipped policy on resting objects (the default path) |
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "grasp"
+TDRL = str(Path(sys.executable).with_name("tdrl"))
+
+
+def _expert(motion: str, replan: str, episodes: int) -> list[str]:
+    return ["tdrl", "grasp", "expert", "--split", "test", "--episodes", str(episodes), "--seed",
+            "10000", "--env-kwargs", f"motion={motion}", "--replan", replan, "--json"]
+
+
+def _policy(motion: str, episodes: int) -> list[str]:
+    extra = ["--env-kwargs", f"motion={motion}"] if motion != "none" else []
+    return ["tdrl", "eval", "pretrained/ga_ddpg", "--split", "test", "--episodes", str(episodes),
+            "--json", *extra]
+
+
+MEASUREMENTS = {
+    "expert_handover_never": ("Expert, open loop (replan never), handed-over objects, test split",
+                              lambda n: _expert("handover", "never", n)),
+    "expert_handover_always": ("Expert, closed loop (replan always), handed-over objects, test "
+                               "split", lambda n: _expert("handover", "always", n)),
+    "expert_static_never": ("Expert, open loop (replan never), resting objects, test split",
+                            lambda n: _expert("none", "never", n)),
+    "expert_static_always": ("Expert, closed loop (replan always), resting objects, test split",
+                             lambda n: _expert("none", "always", n)),
+    "ga_ddpg_handover": ("Shipped GA-DDPG policy (trained on resting objects), handed-over "
+                         "objects, test split", lambda n: _policy("handover", n)),
+    "ga_ddpg_static": ("Shipped GA-DDPG policy, resting objects, test split (default path)",
+                       lambda n: _policy("none", n)),
+}
+
+
+def _cpu() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _commit() -> str:
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                         text=True, check=False)
+    return out.stdout.strip() or "unknown"
+
+
+def measure(name: str, episodes: int) -> dict:
+    """Run one measurement and return its record."""
+    import torch
+
+    title, command = MEASUREMENTS[name]
+    argv = command(episodes)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    tick = time.perf_counter()
+    done = subprocess.run([TDRL, *argv[1:]], cwd=ROOT, env=env, capture_output=True, text=True,
+                          check=False)
+    wall = time.perf_counter() - tick
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(argv)} failed ({done.returncode}): {done.stderr.strip()}")
+    result = json.loads(done.stdout)
+    p, n = float(result["success_rate"]), int(result["episodes"])
+    extra = {"mean_steps": result.get("mean_steps", result.get("length_mean")),
+             "successes": result["successes"]}
+    seeds = [10000] if argv[1] == "grasp" else [0]
+    extra["episode_seeds"] = ("reset(seed=10000 + i)" if argv[1] == "grasp" else
+                              "tdrl.evaluation.episode_seed(0, i, stream=1)")
+    return {"id": name, "title": title, "metric": "success_rate", "value": p,
+            "se": math.sqrt(p * (1 - p) / n), "seeds": seeds, "n_episodes": n,
+            "command": "OMP_NUM_THREADS=1 " + " ".join(argv), "cpu": _cpu(),
+            "torch": torch.__version__, "date": datetime.date.today().isoformat(),
+            "commit": _commit(), "wall_s": round(wall, 1), "extra": extra}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", choices=sorted(MEASUREMENTS), help="run only these")
+    parser.add_argument("--episodes", type=int, default=200, help="episodes per measurement")
+    args = parser.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    for name in args.only or MEASUREMENTS:
+        record = measure(name, args.episodes)
+        path = OUT / f"{name}.json"
+        path.write_text(json.dumps(record, indent=1) + "\n")
+        print(f"{name}: {100 * record['value']:.1f}% ± {100 * record['se']:.1f} "
+              f"({record['n_episodes']} episodes, {record['wall_s']:.0f} s) -> {path}")
+
+
+if __name__ == "__main__":
+    main()
