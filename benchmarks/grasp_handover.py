@@ -8,7 +8,7 @@ record per measurement to ``benchmarks/results/grasp/<name>.json``:
 
 | name | what |
 |---|---|
-| expert_handover_never / _always | the expert planning once at reset / replanning every step, object handed over |
+| expert_handover_never / _always | expert planning once at reset / every step, handover |
 | expert_static_never / _always | the same on resting objects (motion=none) |
 | ga_ddpg_handover | the shipped GA-DDPG policy, trained on resting objects, on moving ones |
 | ga_ddpg_static | the shipped policy on resting objects (the default path) |
@@ -17,18 +17,18 @@ record per measurement to ``benchmarks/results/grasp/<name>.json``:
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import write_record  # benchmarks/ is not a package
+
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "benchmarks" / "results" / "grasp"
 TDRL = str(Path(sys.executable).with_name("tdrl"))
 
 
@@ -59,27 +59,8 @@ MEASUREMENTS = {
 }
 
 
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _commit() -> str:
-    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                         text=True, check=False)
-    return out.stdout.strip() or "unknown"
-
-
-def measure(name: str, episodes: int) -> dict:
-    """Run one measurement and return its record."""
-    import torch
-
+def measure(name: str, episodes: int) -> Path:
+    """Run one measurement and write its record."""
     title, command = MEASUREMENTS[name]
     argv = command(episodes)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -96,11 +77,13 @@ def measure(name: str, episodes: int) -> dict:
     seeds = [10000] if argv[1] == "grasp" else [0]
     extra["episode_seeds"] = ("reset(seed=10000 + i)" if argv[1] == "grasp" else
                               "tdrl.evaluation.episode_seed(0, i, stream=1)")
-    return {"id": name, "title": title, "metric": "success_rate", "value": p,
-            "se": math.sqrt(p * (1 - p) / n), "seeds": seeds, "n_episodes": n,
-            "command": "OMP_NUM_THREADS=1 " + " ".join(argv), "cpu": _cpu(),
-            "torch": torch.__version__, "date": datetime.date.today().isoformat(),
-            "commit": _commit(), "wall_s": round(wall, 1), "extra": extra}
+    path = write_record("grasp", name, title=title, metric="success_rate", value=p,
+                        se=math.sqrt(p * (1 - p) / n), seeds=seeds, n_episodes=n,
+                        command="OMP_NUM_THREADS=1 " + " ".join(argv), wall_s=round(wall, 1),
+                        extra=extra)
+    print(f"{name}: {100 * p:.1f}% ± {100 * math.sqrt(p * (1 - p) / n):.1f} ({n} episodes, "
+          f"{wall:.0f} s) -> {path}", flush=True)
+    return path
 
 
 def main() -> None:
@@ -108,13 +91,8 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", choices=sorted(MEASUREMENTS), help="run only these")
     parser.add_argument("--episodes", type=int, default=200, help="episodes per measurement")
     args = parser.parse_args()
-    OUT.mkdir(parents=True, exist_ok=True)
     for name in args.only or MEASUREMENTS:
-        record = measure(name, args.episodes)
-        path = OUT / f"{name}.json"
-        path.write_text(json.dumps(record, indent=1) + "\n")
-        print(f"{name}: {100 * record['value']:.1f}% ± {100 * record['se']:.1f} "
-              f"({record['n_episodes']} episodes, {record['wall_s']:.0f} s) -> {path}")
+        measure(name, args.episodes)
 
 
 if __name__ == "__main__":
