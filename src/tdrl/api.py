@@ -18,7 +18,7 @@ import gymnasium as gym
 
 from tdrl import checkpoint
 from tdrl.config import from_dict, load_yaml
-from tdrl.envs import check_env_id, make_env
+from tdrl.envs import check_custom_env, check_env_id, env_string, make_env, registered_outside
 from tdrl.errors import DISK_FULL_ERRNOS, UserError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.registry import AlgoSpec, find_preset, get_algo
@@ -61,12 +61,16 @@ def resolve_config(algo: str, env: str | None = None, config: str | Path | None 
     return cfg
 
 
-def train(algo: str | None = None, env: str | None = None, *, config: str | Path | None = None,
+def train(algo: str | None = None, env: Any = None, *, config: str | Path | None = None,
           run_dir: str | Path | None = None, resume: str | Path | None = None,
           progress: bool = True, use_preset: bool = True, verbose: bool = True,
           **overrides: Any) -> TrainResult:
-    """Train `algo` on `env`; keyword overrides are config fields (`total_steps=10_000`)."""
+    """Train `algo` on `env`; keyword overrides are config fields (`total_steps=10_000`).
+
+    `env` is an env string (an id, `module:EnvId-v0`, `module:ClassName`), a `gymnasium.Env`
+    subclass or a function returning an env (see `tdrl.envs.env_string`)."""
     notes: list[str] = []
+    env = env_string(env, notes)
     if resume is not None:
         saved_algo, saved = read_run_config(Path(resume))
         if algo is not None and algo != saved_algo:
@@ -81,6 +85,10 @@ def train(algo: str | None = None, env: str | None = None, *, config: str | Path
             raise UserError("name an algorithm, e.g. `tdrl train q_learning`, or pass --resume RUN_DIR")
         spec = get_algo(algo)
         cfg = resolve_config(algo, env, config, use_preset=use_preset, notes=notes, **overrides)
+        check_custom_env(cfg.env, cfg.env_kwargs)  # before a run dir exists
+        if registered_outside(cfg.env):
+            notes.append(f"note: '{cfg.env}' is registered by code tdrl cannot name; for tdrl eval "
+                         f"and --resume to find it, pass env='<module that registers it>:{cfg.env}'")
         fresh_dir = run_dir is None or not Path(run_dir).exists()
         run = Run.open(algo, cfg, Path(run_dir) if run_dir else None, progress=progress)
     if verbose:

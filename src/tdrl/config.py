@@ -216,10 +216,27 @@ def cli_converter(name: str, hint: Any):
         if get_origin(target) is tuple:
             value: Any = [_parse_cli_value(t) for t in text.replace(",", " ").split()]
         elif get_origin(target) is dict or target is dict:
+            # each value is YAML/JSON, so a list or mapping can be one value: goal=[3,6];
+            # commas inside brackets or quotes belong to the value, not between pairs
             value = {}
-            for pair in filter(None, text.split(",")):
+            pairs, depth, quote, start = [], 0, "", 0
+            for i, ch in enumerate(text + ","):
+                if quote:
+                    quote = "" if ch == quote else quote
+                elif ch in "'\"":
+                    quote = ch
+                elif ch in "[{":
+                    depth += 1
+                elif ch in "]}":
+                    depth -= 1
+                elif ch == "," and depth <= 0:
+                    pairs.append(text[start:i])
+                    start = i + 1
+            for pair in filter(str.strip, pairs):
                 if "=" not in pair:
-                    raise argparse.ArgumentTypeError(f"--{flag(name)} takes key=value[,key=value]")
+                    raise argparse.ArgumentTypeError(
+                        f"--{flag(name)} takes key=value[,key=value] with YAML/JSON values "
+                        f"(e.g. goal=[3,6]); got '{pair}'")
                 key, raw = pair.split("=", 1)
                 value[key.strip()] = _parse_cli_value(raw)
         elif target is str or get_origin(target) is Literal:

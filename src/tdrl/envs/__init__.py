@@ -1,21 +1,44 @@
-"""tdrl's own environments and the one place that turns an env id into an env.
+"""tdrl's own environments and the one place that turns an env string into an env.
 
 Importing `tdrl` registers:
 - `tdrl/GridWorld-v0`: the lecture's 12×7 grid world (see `tdrl.envs.gridworld`);
 - `tdrl/PandaGrasp-v0`: 6D grasping from point clouds (needs the `grasp` extra: pybullet).
+
+An env string is a registered Gymnasium id (`CartPole-v1`), `module:EnvId-v0` (import the
+module, which registers the id, then make it) or `module:ClassName` (a `gymnasium.Env` subclass
+that is not registered). The string is stored in a run's config.yaml, so `tdrl eval` and
+`--resume` import the same module again.
+
+Trust model: tdrl imports only modules that are already importable from `sys.path` (installed
+packages or folders on PYTHONPATH, i.e. code the user chose to trust) and follows a recorded
+entry point only to a `gymnasium.Env` subclass or a registered id, so a run directory someone
+hands over names code but cannot supply or call any other code.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import re
+import sys
+from types import ModuleType
 from typing import Any
 
 import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec
 
 from tdrl.errors import UserError
 from tdrl.utils import did_you_mean
 
 GRIDWORLD_ID = "tdrl/GridWorld-v0"
 GRASP_ID = "tdrl/PandaGrasp-v0"
+LOCAL_NAMESPACE = "local"
+"""Ids that `env_string` registers for envs passed from Python that no module can name."""
+
+# Entry points in these packages come with their ids (nothing for tdrl to record or check).
+_KNOWN_PACKAGES = ("gymnasium", "tdrl", "ale_py", "shimmy")
+_MODULE_NAME = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+_OWN_ENV_HINT = "your own env: --env your_module:EnvId-v0 (or your_module:ClassName)"
 
 
 def register_envs() -> None:
@@ -42,21 +65,98 @@ def _import_env_plugins(env_id: str) -> None:
                 f"env '{env_id}' needs the Atari extra; run: pip install 'tdrl[atari]'") from e
 
 
-def check_env_id(env_id: str) -> None:
-    """Raise a one-line UserError for an id Gymnasium does not know."""
-    _import_env_plugins(env_id)
-    if env_id not in gym.registry:
+# ---- env strings: id, module:id, module:Class -------------------------------------------
+
+
+def split_env(env: str) -> tuple[str | None, str]:
+    """('module', 'EnvId-v0') for 'module:EnvId-v0'; (None, env) for a plain id."""
+    module, sep, name = env.partition(":")
+    if not sep:
+        return None, env
+    if not module or not name or ":" in name:
+        raise UserError(f"env '{env}' is not ID, module:ID or module:ClassName; "
+                        f"e.g. --env my_envs:Corridor-v0")
+    return module, name
+
+
+def import_env_module(module: str) -> ModuleType:
+    """Import an env module that lies on `sys.path`; anything else is refused before it runs."""
+    if not _MODULE_NAME.fullmatch(module):
+        raise UserError(f"env module '{module}' is not a Python module name; write "
+                        f"package.module:EnvId (a module on sys.path, not a file path)")
+    try:
+        found = importlib.util.find_spec(module)
+    except (ImportError, ValueError):  # a parent package is missing
+        found = None
+    if found is None:
+        raise UserError(f"env module '{module}' is not installed; pip install it or put its "
+                        f"folder on PYTHONPATH (e.g. PYTHONPATH=. tdrl ...)")
+    try:
+        return importlib.import_module(module)
+    except Exception as e:  # the module's own top-level code failed: say which and how
+        raise UserError(f"importing env module '{module}' failed: {type(e).__name__}: "
+                        f"{str(e).splitlines()[0] if str(e) else ''}") from e
+
+
+def _describe(obj: Any) -> str:
+    if isinstance(obj, type):
+        return f"the class {obj.__module__}.{obj.__qualname__}"
+    return f"a {type(obj).__name__}"
+
+
+def resolve_env(env: str) -> str | EnvSpec:
+    """What `gymnasium.make` gets for an env string: a registered id, or a spec whose entry
+    point is a `gymnasium.Env` subclass. Nothing else a string names is ever called."""
+    module, name = split_env(env)
+    if module is None:
+        check_env_id(name)
+        return name
+    mod = import_env_module(module)
+    _import_env_plugins(name)
+    if name in gym.registry:  # the module registered it on import
+        return name
+    obj: Any = mod
+    for part in name.split("."):
+        # a plain attribute walk: no call, no import beyond the module already loaded
+        obj = getattr(obj, part, None) if part.isidentifier() else None
+        if obj is None:
+            raise UserError(f"module '{module}' registers no env id '{name}' and has no "
+                            f"gymnasium.Env class of that name{did_you_mean(name, gym.registry)}")
+    if not (isinstance(obj, type) and issubclass(obj, gym.Env)):
+        raise UserError(f"'{env}' is {_describe(obj)}, not a gymnasium.Env subclass or a "
+                        f"registered env id; tdrl only makes envs from those")
+    return EnvSpec(id=name, entry_point=obj)
+
+
+def check_env_id(env: str) -> None:
+    """Raise a one-line UserError for an env string that names no env."""
+    if ":" in env:
+        resolve_env(env)
+        return
+    _import_env_plugins(env)
+    if env not in gym.registry:
         raise UserError(
-            f"unknown env id '{env_id}'{did_you_mean(env_id, gym.registry)}; "
-            f"`tdrl list` shows tdrl's envs, gymnasium.pprint_registry() all of them"
-        )
+            f"unknown env id '{env}'{did_you_mean(env, gym.registry)}; `tdrl list` shows "
+            f"tdrl's envs, gymnasium.pprint_registry() all of them; {_OWN_ENV_HINT}")
+
+
+def gym_target(env: str, kwargs: dict[str, Any]) -> tuple[str | EnvSpec, dict[str, Any]]:
+    """(id or spec, kwargs) for gymnasium.make / make_vec. An unregistered class has no time
+    limit of its own: `max_episode_steps` in its kwargs becomes the spec's."""
+    target = resolve_env(env)
+    if isinstance(target, EnvSpec) and "max_episode_steps" in kwargs:
+        kwargs = dict(kwargs)
+        target.max_episode_steps = int(kwargs.pop("max_episode_steps"))
+    return target, kwargs
 
 
 def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
     """`gymnasium.make` with user-facing errors for unknown ids and missing extras."""
-    check_env_id(env_id)
+    target, kwargs = gym_target(env_id, kwargs)
+    if render_mode is not None:  # an env class of the user's may not take the argument at all
+        kwargs = {**kwargs, "render_mode": render_mode}
     try:
-        return gym.make(env_id, render_mode=render_mode, **kwargs)
+        return gym.make(target, **kwargs)
     except ModuleNotFoundError as e:
         extra = {"pybullet": "grasp", "mujoco": "mujoco", "ale_py": "atari"}.get(
             (e.name or "").split(".")[0])
@@ -64,6 +164,87 @@ def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.
         raise UserError(f"env '{env_id}' needs the missing package '{e.name}'; run: {hint}") from e
     except (gym.error.Error, TypeError, ValueError) as e:
         raise UserError(f"cannot make env '{env_id}' with {kwargs or 'no kwargs'}: {e}") from e
+
+
+# ---- envs passed from Python, and checking the ones tdrl did not write -------------------
+
+
+def importable_name(obj: Any) -> str | None:
+    """'module:qualname' when a fresh process can import `obj` by that name, else None."""
+    module, qualname = getattr(obj, "__module__", None), getattr(obj, "__qualname__", "")
+    if not module or module == "__main__" or "<" in qualname:
+        return None
+    try:
+        if importlib.util.find_spec(module) is None:
+            return None
+    except (ImportError, ValueError):
+        return None
+    found: Any = sys.modules.get(module)
+    for part in qualname.split("."):
+        found = getattr(found, part, None)
+    return f"{module}:{qualname}" if found is obj else None
+
+
+def env_string(env: Any, notes: list[str] | None = None) -> str | None:
+    """The env string a run records for `tdrl.train(env=...)`: an id, an Env class or a
+    function returning an env. A class or function no module can name is registered as
+    `local/<name>-v0` for this process, and `notes` says that eval / resume need it again."""
+    if env is None or isinstance(env, str):
+        return env
+    if isinstance(env, gym.Env):
+        raise UserError("pass the env's class, a function that makes it, or its id, not an env "
+                        "instance: tdrl makes its own copies (per --num-envs and for evaluation)")
+    is_class = isinstance(env, type)
+    if is_class and not issubclass(env, gym.Env):
+        raise UserError(f"env class {env.__qualname__} does not subclass gymnasium.Env")
+    if not is_class and not callable(env):
+        raise UserError(f"env must be an id, a gymnasium.Env class or a function returning an "
+                        f"env; got {type(env).__name__}")
+    if is_class and (name := importable_name(env)) is not None:
+        return name
+    label = re.sub(r"[^\w.-]", "_", getattr(env, "__name__", "env")).strip("_") or "env"
+    env_id = f"{LOCAL_NAMESPACE}/{label}-v0"
+    spec = gym.registry.get(env_id)
+    if spec is None or spec.entry_point is not env:
+        gym.registry.pop(env_id, None)  # a new definition of the same name (a notebook rerun)
+        gym.register(env_id, entry_point=env)
+    if notes is not None:
+        what = "a function" if not is_class else "defined in a script, not an importable module"
+        notes.append(f"note: the env is {what}, so the run records it as '{env_id}'; tdrl eval "
+                     f"and --resume need it registered again (gymnasium.register('{env_id}', "
+                     f"entry_point=...)) or an Env class in an importable module")
+    return env_id
+
+
+def registered_outside(env: str) -> bool:
+    """True for a plain id whose entry point lives outside Gymnasium, tdrl and ALE."""
+    if ":" in env or env not in gym.registry or env.startswith(f"{LOCAL_NAMESPACE}/"):
+        return False  # a local id has its own note (env_string)
+    entry = gym.registry[env].entry_point
+    module = entry.split(":")[0] if isinstance(entry, str) else getattr(entry, "__module__", "")
+    return (module or "").split(".")[0] not in _KNOWN_PACKAGES
+
+
+def is_custom(env: str) -> bool:
+    return ":" in env or registered_outside(env) or env.startswith(f"{LOCAL_NAMESPACE}/")
+
+
+def check_custom_env(env: str, env_kwargs: dict[str, Any]) -> None:
+    """Gymnasium's env checker on an env tdrl did not write: its violations (assertions,
+    wrong types) are one-line UserErrors; its warnings stay warnings."""
+    if not is_custom(env):
+        return
+    from gymnasium.utils.env_checker import check_env
+
+    made = make_env(env, **env_kwargs)
+    try:
+        check_env(made.unwrapped, skip_render_check=True)
+    except Exception as e:  # the checker raises AssertionError, TypeError, ... for violations
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UserError(f"env '{env}' does not follow the Gymnasium API: {first} "
+                        f"(found by gymnasium.utils.env_checker.check_env)") from e
+    finally:
+        made.close()
 
 
 register_envs()

@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from tdrl.envs import check_env_id
+from tdrl.envs import gym_target
 from tdrl.errors import UserError
 
 
@@ -23,12 +23,12 @@ def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None =
                  wrappers: list[Callable[[gym.Env], gym.Env]] | None = None,
                  asynchronous: bool = False) -> gym.vector.VectorEnv:
     """`num_envs` copies of `env_id` with SAME_STEP autoreset and episode statistics."""
-    check_env_id(env_id)
+    target, kwargs = gym_target(env_id, env_kwargs or {})  # an id, or a spec for module:Class
     try:
         envs = gym.make_vec(
-            env_id, num_envs=num_envs, vectorization_mode="async" if asynchronous else "sync",
+            target, num_envs=num_envs, vectorization_mode="async" if asynchronous else "sync",
             vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
-            wrappers=wrappers, **(env_kwargs or {}))
+            wrappers=wrappers, **kwargs)
     except ModuleNotFoundError as e:
         raise UserError(f"env '{env_id}' needs the missing package '{e.name}'; pip install it") from e
     except (gym.error.Error, TypeError, ValueError) as e:
