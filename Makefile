@@ -7,10 +7,10 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 comma  := ,
-EXTRAS ?= dev,video,grasp,atari,mujoco
+EXTRAS ?= dev,video,grasp,atari,mujoco,docs
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: demo test lint install clean
+.PHONY: demo docs test lint install clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,9 +21,30 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
+DEMO   := runs/demo
+TDRL   := $(VENV)/bin/tdrl
+
+# a tour of the product in about a minute: the lecture's grid world solved exactly, DQN trained
+# on CartPole to a return of 500 with its learning curve, a video of the shipped grasping policy
 demo: $(STAMP)
-	$(VENV)/bin/tdrl train q_iteration --env tdrl/GridWorld-v0 --quiet
-	$(VENV)/bin/tdrl train q_learning --env tdrl/GridWorld-v0 --quiet
+	@rm -rf $(DEMO)
+	$(TDRL) train q_iteration --env tdrl/GridWorld-v0 --quiet --run-dir $(DEMO)/gridworld
+	$(TDRL) train dqn --env CartPole-v1 --seed 0 --quiet --run-dir $(DEMO)/dqn-cartpole
+	$(TDRL) eval $(DEMO)/dqn-cartpole --checkpoint $(DEMO)/dqn-cartpole/checkpoints/best.pt --episodes 10
+	$(TDRL) plot $(DEMO)/dqn-cartpole --metric eval/return_mean --out $(DEMO)/dqn-cartpole/learning_curve.png
+	$(TDRL) eval pretrained/ga_ddpg --episodes 1 --video $(DEMO)/grasp-video
+	@echo
+	@echo "grid world:  V* and greedy policy  $(DEMO)/gridworld/values_policy.png"
+	@echo "DQN:         best policy           $(DEMO)/dqn-cartpole/checkpoints/best.pt"
+	@echo "             learning curve        $(DEMO)/dqn-cartpole/learning_curve.png"
+	@echo "             metrics               $(DEMO)/dqn-cartpole/metrics.csv  (tensorboard --logdir $(DEMO))"
+	@echo "grasping:    video                 $(DEMO)/grasp-video/"
+	@echo "next:        tdrl list; tdrl train sac --env Pendulum-v1; docs: make docs"
+
+# the documentation site, built with --strict so a broken link fails (into build/site)
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir build/site
+	@echo "open build/site/index.html"
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
