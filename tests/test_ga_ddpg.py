@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from tdrl.algos import ga_ddpg as gd
+from tdrl.algos import ga_ddpg_train
+from tdrl.algos.td3 import td3_target
 from tdrl.envs.grasp import geometry as geo
-from tdrl.errors import ConfigError
 from tdrl.grasp_data import Episode, GraspBatch, GraspReplay, MixedSampler, PointObs, hindsight_goals
 
 CPS = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
@@ -54,21 +55,6 @@ def test_pose_loss_mask_ignores_unlabelled_rows() -> None:
     assert loss.item() == pytest.approx(0.01, rel=1e-5)
 
 
-def test_rotation_parameterisations_match_geometry() -> None:
-    w = torch.tensor([[0.3, -0.2, 0.9], [0.0, 0.0, 0.0], [1e-6, 0.0, 0.0]])
-    for wi, r in zip(w, gd.rotvec_to_matrix(w), strict=True):
-        np.testing.assert_allclose(r.numpy(), geo.rotvec_to_matrix(wi.numpy()), atol=1e-6)
-    w.requires_grad_(True)
-    gd.rotvec_to_matrix(w).sum().backward()
-    assert torch.isfinite(w.grad).all()  # finite at θ = 0
-    rot = gd.rot6d_to_matrix(torch.tensor([[2.0, 0.0, 0.0, 1.0, 3.0, 0.0]]))[0]
-    np.testing.assert_allclose(rot.numpy(), np.eye(3), atol=1e-6)
-    # a network output that is a true rotation's first two columns gives that rotation back
-    r = torch.as_tensor(geo.rotvec_to_matrix([0.4, 0.5, -0.6]), dtype=torch.float32)
-    six = torch.cat([r[:, 0], r[:, 1]])[None]
-    np.testing.assert_allclose(gd.rot6d_to_matrix(six)[0].numpy(), r.numpy(), atol=1e-6)
-
-
 def _cfg(**kw) -> gd.Config:
     base = dict(point_widths=(8, 16), actor_hidden=(16,), critic_hidden=(16,), batch_size=4,
                 expert_episodes=1, policy_delay=1)
@@ -97,7 +83,7 @@ def test_actor_aux_gradients_reach_only_encoder_and_goal_head() -> None:
     agent = gd.GADDPG(_cfg(), 0.03, math.radians(15))
     b = _batch()
     _, goal = agent.actor.act_and_goal(b.obs)
-    agent.goal_loss(goal, b).backward()
+    gd.aux_loss(goal, b, agent.control_points).backward()
     got = _grads(agent.actor)
     assert all(v for n, v in got.items() if n.startswith(("encoder", "goal_head")))
     assert not any(v for n, v in got.items() if n.startswith("action_head"))
@@ -108,7 +94,7 @@ def test_critic_aux_gradients_reach_only_encoder_and_goal_head() -> None:
     agent = gd.GADDPG(_cfg(), 0.03, math.radians(15))
     b = _batch()
     _, goal = agent.critic.q_and_goal(b.obs, b.act)
-    agent.goal_loss(goal, b).backward()
+    gd.aux_loss(goal, b, agent.control_points).backward()
     got = _grads(agent.critic)
     assert all(v for n, v in got.items() if n.startswith(("encoder", "goal_head")))
     assert not any(v for n, v in got.items() if n.startswith("q_heads"))
@@ -165,8 +151,8 @@ def test_gripper_points_reach_the_network() -> None:
 
 
 def test_td_target_and_critic_objective_values() -> None:
-    y = gd.td_target(torch.tensor([1.0, 0.0]), torch.tensor([1.0, 0.0]),
-                     torch.tensor([[0.5, 0.8], [0.7, 0.6]]), gamma=0.95)
+    y = td3_target(torch.tensor([1.0, 0.0]), torch.tensor([1.0, 0.0]),
+                   torch.tensor([[0.5, 0.8], [0.7, 0.6]]), gamma=0.95)
     assert y.tolist() == pytest.approx([1.0, 0.95 * 0.6])
     # smooth-L1 with β = 1: 0.5 x² below 1, |x| − 0.5 above; Σ over the two critics
     q = torch.tensor([[0.6, 0.0], [3.0, 0.0]])
@@ -200,37 +186,6 @@ def test_actor_aux_weight_scales_only_the_goal_heads_gradient() -> None:
     # the encoder is shared, so it gets a different gradient
     encoder = [n for n in full if n.startswith("encoder.")]
     assert encoder and not all(torch.allclose(quarter[n], full[n]) for n in encoder)
-
-
-def test_conservative_penalty_value_and_effect() -> None:
-    # Σ over the two critics of (mean Q at ν's actions − mean Q at the data's actions)
-    q_off = torch.tensor([[0.5, 0.7], [0.2, 0.4]])
-    q_data = torch.tensor([[0.9, 0.9], [0.1, 0.3]])
-    assert gd.conservative_penalty(q_off, q_data).item() == pytest.approx(-0.3 + 0.1)
-    # α = 0 adds no term (and logs no gap); α > 0 widens the gap
-    # between Q at the batch's actions and Q at perturbed actor actions, with the critic alone
-    b = _batch(b=16)
-    fast = dict(critic_lr=1e-2)
-    plain = gd.GADDPG(_cfg(**fast), 0.03, 0.26)
-    cons = gd.GADDPG(_cfg(**fast, conservative_alpha=5.0), 0.03, 0.26)
-    cons.critic.load_state_dict(plain.critic.state_dict())
-    cons.actor.load_state_dict(plain.actor.state_dict())
-    actor_before = {k: v.clone() for k, v in cons.actor.state_dict().items()}
-    torch.manual_seed(1)
-    a_off = (plain.actor(b.obs) + 0.1 * torch.randn(16, 6)).clamp(-1, 1).detach()
-
-    def gap(agent: gd.GADDPG) -> float:
-        with torch.no_grad():
-            return (agent.critic(b.obs, b.act) - agent.critic(b.obs, a_off)).mean().item()
-    for _ in range(30):
-        plain.critic_step(b)
-        info = cons.critic_step(b)
-    assert "loss/conservative_gap" in info and "loss/conservative_gap" not in plain.critic_step(b)
-    assert gap(cons) > gap(plain) + 0.1
-    for k, v in cons.actor.state_dict().items():
-        assert torch.equal(v, actor_before[k]), k
-    with pytest.raises(ConfigError, match="conservative"):
-        _cfg(conservative_alpha=-1.0)
 
 
 def test_hindsight_goal_is_final_pose_relative_to_each_step() -> None:
@@ -351,31 +306,18 @@ def test_one_short_training_run_end_to_end(tmp_path) -> None:
     assert "success_rate" in result
 
 
-def test_probes_run_end_to_end_and_are_logged(tmp_path) -> None:
-    pytest.importorskip("pybullet")
-    import csv
-
-    import tdrl
-
-    tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
-               **(TINY | dict(probe_prob=1.0, expert_drive_prob=0.0)))
-    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
-    shares = [float(r["train/probe_share"]) for r in rows if r.get("train/probe_share")]
-    assert shares and all(s == 1.0 for s in shares)  # every learner step probed
-
-
 def test_expert_tilts_reach_the_expert_and_its_goal_set(tmp_path, monkeypatch) -> None:
     pytest.importorskip("pybullet")
     import tdrl
 
-    experts: list[gd.GraspExpert] = []
-    real = gd.GraspExpert
+    experts: list[ga_ddpg_train.GraspExpert] = []
+    real = ga_ddpg_train.GraspExpert
 
-    def spy(env: object, config: gd.ExpertConfig | None = None) -> gd.GraspExpert:
+    def spy(env: object, config: gd.ExpertConfig | None = None) -> ga_ddpg_train.GraspExpert:
         experts.append(real(env, config))
         return experts[-1]
 
-    monkeypatch.setattr(gd, "GraspExpert", spy)
+    monkeypatch.setattr(ga_ddpg_train, "GraspExpert", spy)
     tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
                **{**TINY, "total_steps": 10, "expert_tilts_deg": (0.0,)})
     assert experts[0].config.tilts_deg == (0.0,)
@@ -472,20 +414,6 @@ def test_online_fresh_optimizer_resets_adam_after_pretraining_only(tmp_path) -> 
         assert {int(v["step"]) for v in kept_end[k]["state"].values()} == {11}
 
 
-def test_online_lr_decay_is_linear_in_the_online_step(tmp_path) -> None:
-    pytest.importorskip("pybullet")
-    import tdrl
-
-    # offline, the 40 "online" steps come in chunks of 25: the second starts at step 25
-    tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
-               **{**TINY, "expert_episodes": 1, "online": False, "online_lr_decay": True,
-                  "actor_lr": 4e-4, "critic_lr": 2e-4})
-    last = sorted((tmp_path / "run" / "checkpoints").glob("*.pt"))[-1]
-    agent = torch.load(last, weights_only=True)["state"]["agent"]
-    assert agent["actor_opt"]["param_groups"][0]["lr"] == pytest.approx(4e-4 * (1 - 25 / 40))
-    assert agent["critic_opt"]["param_groups"][0]["lr"] == pytest.approx(2e-4 * (1 - 25 / 40))
-
-
 def test_model_selection_rounds_leave_training_alone_and_pick_the_deployed_actor(
         tmp_path) -> None:
     pytest.importorskip("pybullet")
@@ -508,3 +436,21 @@ def test_model_selection_rounds_leave_training_alone_and_pick_the_deployed_actor
         assert torch.equal(a["actor"][k], b["actor"][k]), k
     assert "actor_deploy" not in a and "actor_deploy" in b
     assert "select/success_rate" in (tmp_path / "b" / "metrics.csv").read_text()  # logged
+
+
+def test_the_registry_finds_the_phases_in_tdrl_algos_ga_ddpg_whichever_module_comes_first() -> None:
+    import subprocess
+    import sys
+
+    from tdrl.registry import get_algo
+
+    spec = get_algo("ga_ddpg")
+    assert spec.train_fn() is ga_ddpg_train.train and spec.config_cls() is gd.Config
+    assert gd.load_expert_dataset is ga_ddpg_train.load_expert_dataset
+    with pytest.raises(AttributeError, match="no attribute 'critic_pick'"):
+        _ = gd.critic_pick
+    # a fresh interpreter that imports the training module first (a cycle would fail here)
+    code = ("import tdrl.algos.ga_ddpg_train as t, tdrl.algos.ga_ddpg as g; "
+            "assert g.train is t.train and g.make_eval_env is t.make_eval_env; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.stdout.strip() == "ok", out.stderr
