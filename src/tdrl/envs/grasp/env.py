@@ -288,6 +288,11 @@ class PandaScene:
         """Is a hand holding the object?"""
         return self._motion is not None
 
+    @property
+    def motion(self) -> HandoverMotion | None:
+        """The hand's path while it carries the object, else None."""
+        return self._motion
+
     def carried_pose(self, t: float) -> np.ndarray:
         """T_world_object (4, 4) where the hand holds the object at time ``t`` (seconds)."""
         if self._motion is None:
