@@ -126,7 +126,9 @@ def test_handover_draws_after_the_scene_so_the_episode_start_is_the_static_one()
         obs_m, info_m = moving.reset(seed=4)
         obs_s, info_s = still.reset(seed=4)
         assert info_m["object"] == info_s["object"]
-        np.testing.assert_array_equal(obs_m["points"], obs_s["points"])
+        # the same cloud was seen (its resampling draws after the trajectory, so it differs)
+        np.testing.assert_array_equal(moving.world_points(), still.world_points())
+        assert obs_m["points"].shape == obs_s["points"].shape
         np.testing.assert_allclose(moving.object_pose(), still.object_pose(), atol=1e-12)
         np.testing.assert_allclose(moving.ee_pose(), still.ee_pose(), atol=1e-12)
         assert not still.scene.carried and still.scene.motion is None
