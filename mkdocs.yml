@@ -62,7 +62,7 @@ validation:
   links:
     not_found: warn
     anchors: warn
-    unrecognized_links: warn
+    unrecognized_links: info   # docstrings write math like H[π](s), which Markdown reads as a link
 
 nav:
   - Getting started: index.md
