@@ -134,21 +134,21 @@ def product_times(hidden: int, obs_dim: int, repeats: int = 300) -> None:
 def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 200,
                     rounds: int = 10) -> None:
     """ms per tdrl update in each precision, with `loss.backward(); step()` instead of
-    `tdrl.optim.descend`, and with the bias fused into bf16 products (addmm/baddbmm, as before
+    `tdrl.fast.descend`, and with the bias fused into bf16 products (addmm/baddbmm, as before
     `tdrl.nets.linear`) (interleaved blocks, CPU time), then a torch.profiler table; random
     batches shaped like `env`'s data."""
     from torch.profiler import ProfilerActivity, profile
 
     import tdrl.nets
-    import tdrl.optim
+    import tdrl.fast
     from tdrl.algos import ddpg, sac, td3
-    from tdrl.buffers import Batch
-    from tdrl.offpolicy import check_spaces
+    from tdrl.replay import Batch
+    from tdrl.envs.spaces import check_spaces
     from tdrl.utils import flush_denormals, matmul_precision
 
     mod, cls = {"ddpg": (ddpg, ddpg.DDPG), "td3": (td3, td3.TD3), "sac": (sac, sac.SAC)}[algo]
     e = gym.make(env)
-    spaces = check_spaces(e.observation_space, e.action_space, algo, env)
+    spaces = check_spaces(e.observation_space, e.action_space, algo, env, actions="box")
     g = torch.Generator().manual_seed(0)
     d, k = spaces.obs_dim, spaces.act_dim
 
@@ -165,10 +165,10 @@ def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 200,
     # tdrl.nets.linear/batched_linear add the bias after the product where bf16_products();
     # a stand-in returning False sends every product through addmm/baddbmm (the fused bias)
     lean_bias = tdrl.nets.bf16_products
-    variants = {"fp32": ("fp32", tdrl.optim.descend, lean_bias),
-                "bf16": ("bf16", tdrl.optim.descend, lean_bias),
+    variants = {"fp32": ("fp32", tdrl.fast.descend, lean_bias),
+                "bf16": ("bf16", tdrl.fast.descend, lean_bias),
                 "bf16, backward+step": ("bf16", backward_and_step, lean_bias),
-                "bf16, fused bias": ("bf16", tdrl.optim.descend, lambda: False)}
+                "bf16, fused bias": ("bf16", tdrl.fast.descend, lambda: False)}
     agents = {name: cls(mod.Config(actor_hidden=hidden, critic_hidden=hidden), spaces)
               for name in variants}
     spent = dict.fromkeys(variants, 0.0)
@@ -184,7 +184,7 @@ def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 200,
                     for _ in range(n // rounds):
                         agents[name].update(batch())
                     spent[name] += time.process_time() - t0
-        mod.descend, tdrl.nets.bf16_products = tdrl.optim.descend, lean_bias
+        mod.descend, tdrl.nets.bf16_products = tdrl.fast.descend, lean_bias
         print(f"{algo} {env} {hidden}: " + ", ".join(
             f"{name} {t / (rounds * (n // rounds)) * 1e3:.2f} ms/update" for name, t in spent.items()))
         with matmul_precision("bf16"), profile(activities=[ProfilerActivity.CPU]) as prof:

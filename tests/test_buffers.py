@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from tdrl.buffers import ReplayBuffer
+from tdrl.replay import ReplayBuffer
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
 
 

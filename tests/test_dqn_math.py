@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tdrl.algos.dqn import Config, build_q_network, dqn_loss, td_target, update
-from tdrl.buffers import Batch
+from tdrl.replay import Batch
 from tdrl.nets import count_parameters
 from tdrl.replay import Sample, UniformSampler, VectorReplay
 

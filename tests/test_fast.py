@@ -1,11 +1,11 @@
-"""tdrl.optim.descend is `zero_grad(); backward(); step()` to the bit, checkpoints included."""
+"""tdrl.fast.descend is `zero_grad(); backward(); step()` to the bit, checkpoints included."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-from tdrl.optim import adam, descend
+from tdrl.fast import adam, descend
 
 
 def _net() -> nn.Module:
@@ -43,7 +43,7 @@ def test_descend_touches_only_its_optimisers_parameters() -> None:
 
 
 def test_clip_grad_norm_matches_torch() -> None:
-    from tdrl.optim import clip_grad_norm
+    from tdrl.fast import clip_grad_norm
 
     grads = [torch.randn(4, 3) * 5, torch.randn(3) * 5]
     ref = [g.clone() for g in grads]

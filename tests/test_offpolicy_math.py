@@ -9,9 +9,10 @@ import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 from tdrl.algos import ddpg, sac, td3
-from tdrl.buffers import Batch
+from tdrl.replay import Batch
 from tdrl.nets import mlp, polyak_update
-from tdrl.offpolicy import QEnsemble, Spaces
+from tdrl.envs.spaces import Spaces
+from tdrl.nets import QEnsemble
 
 GAMMA = 0.9
 # three transitions: ordinary, terminal (d = 1: no bootstrap), truncated (time limit: d = 0,
@@ -136,7 +137,7 @@ def test_polyak_update_matches_formula() -> None:
 
 # ---- the agents' update steps -------------------------------------------------------------
 
-SPACES = Spaces(obs_dim=3, act_low=(-1.0, -1.0), act_high=(1.0, 1.0))
+SPACES = Spaces(obs_shape=(3,), act_low=(-1.0, -1.0), act_high=(1.0, 1.0))
 SMALL = {"actor_hidden": (16, 16), "critic_hidden": (16, 16), "batch_size": 8}
 
 

@@ -16,7 +16,8 @@ from tdrl import checkpoint
 from tdrl.algos import ddpg, sac, td3
 from tdrl.api import resolve_config
 from tdrl.errors import ConfigError, UserError
-from tdrl.offpolicy import Spaces, tensor_policy
+from tdrl.envs.spaces import Spaces
+from tdrl.loops.offpolicy import tensor_policy
 
 MODULES = {"ddpg": ddpg, "td3": td3, "sac": sac}
 AGENTS = {"ddpg": ddpg.DDPG, "td3": td3.TD3, "sac": sac.SAC}
@@ -88,12 +89,12 @@ def test_wrong_sign_in_actor_loss_fails_to_learn(algo: str, tmp_path: Path,
 def test_save_load_gives_identical_actions(algo: str, tmp_path: Path) -> None:
     torch.manual_seed(0)
     cfg = MODULES[algo].Config(actor_hidden=(16, 16), critic_hidden=(16, 16))
-    spaces = Spaces(obs_dim=3, act_low=(-2.0, 0.0), act_high=(2.0, 1.0))
+    spaces = Spaces(obs_shape=(3,), act_low=(-2.0, 0.0), act_high=(2.0, 1.0))
     agent = AGENTS[algo](cfg, spaces)
     for p in agent.actor.parameters():  # not the initial weights: load must really load
         p.data.normal_()
     path = checkpoint.save(tmp_path / "c.pt", algo, 0,
-                           {"agent": agent.state_dict(), "spaces": spaces.as_state()},
+                           {"agent": {"learner": agent.state_dict(), "spaces": spaces.as_state()}},
                            tdrl.config.to_dict(cfg))
     policy = MODULES[algo].load_policy(checkpoint.load(path, algo=algo))
     reference = tensor_policy(agent.act, spaces)
@@ -118,9 +119,9 @@ def test_resume_equals_uninterrupted_run(algo: str, tmp_path: Path) -> None:
     b = checkpoint.load(checkpoint.latest_checkpoint(resumed.run_dir / "checkpoints"))
     assert a["step"] == b["step"] == 480
     for key in ("actor", "critic", "critic_targ"):
-        for name, t in a["state"]["agent"][key].items():
-            assert torch.equal(t, b["state"]["agent"][key][name]), (key, name)
-    assert torch.equal(a["state"]["buffer"]["obs"], b["state"]["buffer"]["obs"])
+        for name, t in a["state"]["agent"]["learner"][key].items():
+            assert torch.equal(t, b["state"]["agent"]["learner"][key][name]), (key, name)
+    assert torch.equal(a["state"]["agent"]["buffer"]["obs"], b["state"]["agent"]["buffer"]["obs"])
     rows_a, rows_b = _metric_rows(full.run_dir), _metric_rows(resumed.run_dir)
     assert rows_a.keys() == rows_b.keys()
     for step in rows_a:
@@ -134,7 +135,7 @@ def test_buffer_holds_true_final_obs_at_truncation(num_envs: int, tmp_path: Path
     result = _train("sac", tmp_path, total_steps=24, learning_starts=1_000, eval_episodes=0,
                     num_envs=num_envs, log_every=8)
     ck = checkpoint.load(checkpoint.latest_checkpoint(result.run_dir / "checkpoints"))
-    buf = ck["state"]["buffer"]
+    buf = ck["state"]["agent"]["buffer"]
     obs, act, next_obs = buf["obs"][:, 0], buf["act"][:, 0], buf["next_obs"][:, 0]
     assert buf["size"] == 24 and act.abs().max() <= 1.0  # stored in the normalised box
     # s' is the dynamics' result for every transition, episode ends included (never a reset obs)

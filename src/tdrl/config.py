@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import copy
 import dataclasses
 import functools
 import inspect
@@ -18,49 +19,241 @@ import itertools
 import textwrap
 import types
 import typing
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, TypeVar, get_args, get_origin
+from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import yaml
 
 from tdrl.errors import ConfigError
-from tdrl.utils import did_you_mean
+from tdrl.utils import PRECISIONS, did_you_mean
 
 C = TypeVar("C")
 
 DEVICES = ("auto", "cpu", "cuda")
 
 
-class RunSettings(Protocol):
-    """The fields every algorithm's Config has (the interface contract of the foundation)."""
+@dataclass(frozen=True)
+class RunConfig:
+    """The fields every run has, declared once; each algorithm's Config extends it.
 
-    env: str
-    seed: int
-    total_steps: int
-    device: str
-    num_envs: int
-    eval_episodes: int
-    log_every: int
-    checkpoint_every: int
-    threads: int
-    env_kwargs: dict[str, Any]
+    An algorithm sets its own defaults for these with `run_defaults` rather than declaring them
+    again, so the docstrings (and `--help`) stay in one place.
+    """
+
+    env: str = "CartPole-v1"
+    """Gymnasium id (`module:EnvId` imports the module that registers it)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make, e.g. slip=0.2 or is_slippery=false."""
+    seed: int = 0
+    """Seed of networks, exploration, replay sampling and episode resets."""
+    total_steps: int = 100_000
+    """Environment steps to learn from (all envs together; DP: Bellman sweeps)."""
+    eval_episodes: int = 10
+    """Deterministic-policy episodes at each evaluation (0: none)."""
+    eval_every: int = 0
+    """Evaluate every this many steps (0: only at the end)."""
+    log_every: int = 1_000
+    """Log metrics every this many steps."""
+    checkpoint_every: int = 50_000
+    """Checkpoint every this many steps (0: only at the end)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.env, str) or not self.env:
+            raise ConfigError("env must be a non-empty Gymnasium id, e.g. --env CartPole-v1")
+        for name in ("total_steps", "log_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}; "
+                                  f"pass --{flag(name)} N")
+        for name in ("eval_episodes", "eval_every", "checkpoint_every", "seed"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}; "
+                                  f"pass --{flag(name)} 0 or more")
 
 
-def check_run_settings(cfg: RunSettings) -> None:
-    """Validate the shared fields; every Config calls this from `__post_init__`."""
-    if not isinstance(cfg.env, str) or not cfg.env:
-        raise ConfigError("env must be a non-empty Gymnasium id, e.g. --env CartPole-v1")
-    for name in ("total_steps", "log_every", "checkpoint_every", "num_envs"):
-        if getattr(cfg, name) < 1 and not (name == "checkpoint_every" and cfg.checkpoint_every == 0):
-            raise ConfigError(f"{name} must be >= 1, got {getattr(cfg, name)}; pass --{flag(name)} N")
-    if cfg.eval_episodes < 0:
-        raise ConfigError(f"eval_episodes must be >= 0, got {cfg.eval_episodes}")
-    if cfg.seed < 0:
-        raise ConfigError(f"seed must be >= 0, got {cfg.seed}")
-    if cfg.device not in DEVICES and not cfg.device.startswith("cuda:"):
-        raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got '{cfg.device}'")
-    if cfg.threads < 0:
-        raise ConfigError(f"threads must be >= 0 (0 keeps torch's default), got {cfg.threads}")
+@dataclass(frozen=True)
+class TorchRunConfig(RunConfig):
+    """RunConfig plus what a run with torch networks and vector envs needs."""
+
+    device: str = "cpu"
+    """Torch device: cpu, cuda, cuda:N or auto (CUDA when present; small MLPs are often
+    fastest on the CPU)."""
+    threads: int = 1
+    """Torch intra-op threads (0 keeps torch's default)."""
+    num_envs: int = 1
+    """Parallel envs collecting experience (1 keeps checkpoint resume exact)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.device not in DEVICES and not self.device.startswith("cuda:"):
+            raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got '{self.device}'")
+        if self.threads < 0:
+            raise ConfigError(f"threads must be >= 0 (0 keeps torch's default), got {self.threads}")
+        if self.num_envs < 1:
+            raise ConfigError(f"num_envs must be >= 1, got {self.num_envs}; pass --num-envs 1")
+
+
+@dataclass(frozen=True)
+class OffPolicyConfig(TorchRunConfig):
+    """The fields of the off-policy loop (DQN, DDPG, TD3, SAC): a replay buffer D and when to
+    learn from it."""
+
+    gamma: float = 0.99
+    """Discount factor γ."""
+    buffer_size: int = 1_000_000
+    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
+    batch_size: int = 256
+    """|B|: transitions per gradient step."""
+    learning_starts: int = 5_000
+    """Uniform random actions and no updates for the first this many env steps."""
+    save_best: bool = True
+    """Keep checkpoints/best.pt: the policy of the best evaluation so far;
+    `tdrl eval RUN --checkpoint RUN/checkpoints/best.pt` evaluates it."""
+    save_buffer: bool = True
+    """Put the replay buffer into checkpoints (exact resume; large for Atari)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}; pass --gamma 0.99")
+        for name in ("batch_size", "buffer_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}; "
+                                  f"pass --{flag(name)} 1 or more")
+        if self.buffer_size < self.batch_size:
+            raise ConfigError(f"buffer_size ({self.buffer_size}) must be >= batch_size "
+                              f"({self.batch_size}); raise --buffer-size")
+        if self.learning_starts < 0:
+            raise ConfigError(f"learning_starts must be >= 0, got {self.learning_starts}")
+
+
+@dataclass(frozen=True)
+class ActorCriticConfig(OffPolicyConfig):
+    """What DDPG, TD3 and SAC share on top of the off-policy loop: an actor, Q-functions with
+    Polyak-averaged targets, and the update-to-data schedule."""
+
+    rho: float = 0.995
+    """Polyak factor ρ: φ_targ ← ρ φ_targ + (1 − ρ) φ (τ = 1 − ρ = 0.005)."""
+    actor_lr: float = 3e-4
+    """Adam step size for the policy."""
+    critic_lr: float = 3e-4
+    """Adam step size for the Q-function(s)."""
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the actor."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of each Q-function (input: concatenated s and a)."""
+    update_every: int = 1
+    """Env steps between bursts of updates ("if it's time to update")."""
+    utd_ratio: float = 1.0
+    """Update-to-data ratio: gradient steps per env step."""
+    compile: bool = False
+    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
+    precision: str = "auto"
+    """Matrix products of the updates: fp32, bf16 (oneDNN rounds their inputs to bfloat16,
+    float32 everywhere else; ~1.5x faster updates with AMX) or auto (bf16 on a CPU with AMX)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0.0 <= self.rho < 1.0:
+            raise ConfigError(f"rho must be in [0, 1) (φ_targ ← ρ φ_targ + (1−ρ) φ), got "
+                              f"{self.rho}; pass --rho 0.995")
+        if self.update_every < 1:
+            raise ConfigError(f"update_every must be >= 1, got {self.update_every}")
+        if not self.utd_ratio > 0:
+            raise ConfigError(f"utd_ratio must be > 0 (gradient steps per env step), got "
+                              f"{self.utd_ratio}; pass --utd-ratio 1")
+        for name in ("actor_lr", "critic_lr"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("actor_hidden", "critic_hidden"):
+            sizes = getattr(self, name)
+            if not sizes or min(sizes) < 1:
+                raise ConfigError(f"{name} must list positive layer widths, got {sizes}; "
+                                  f"pass --{flag(name)} 256,256")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got "
+                              f"'{self.precision}'; pass --precision auto")
+
+
+@dataclass(frozen=True)
+class OnPolicyConfig(TorchRunConfig):
+    """The fields of the on-policy loop (VPG, PPO): rollouts, return estimation, the policy and
+    value networks."""
+
+    n_steps: int = 2048
+    """Rollout length per sub-env per update (complete-episode estimators run on to each
+    episode end)."""
+    gamma: float = 0.99
+    """Discount γ (1.0 gives the lecture's undiscounted R(τ) and reward-to-go)."""
+    gae_lambda: float = 0.95
+    """λ of GAE (1.0: Monte-Carlo advantages R̂_t − V(s_t))."""
+    normalize_advantage: bool = True
+    """Standardise advantages (a constant shift/scale per batch; reduces variance)."""
+    normalize_obs: bool = False
+    """Standardise observations with running statistics (stored in checkpoints)."""
+    normalize_reward: bool = False
+    """Divide rewards by the running std of the discounted return."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the (separate) policy and value networks."""
+    activation: Literal["tanh", "relu"] = "tanh"
+    """Hidden activation."""
+    ortho_init: bool = True
+    """Orthogonal initialisation (policy head gain 0.01: a near-uniform first policy; value
+    head 1)."""
+    log_std_init: float = 0.0
+    """Initial log σ of the Gaussian policy (Box actions)."""
+    max_grad_norm: float | None = 0.5
+    """Clip the policy gradient's global norm to this (null: no clipping)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.device.startswith("cuda"):
+            raise ConfigError("vpg/ppo run on the CPU (per-step inference on small MLPs); "
+                              "use --device cpu")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError("gamma and gae_lambda must be in [0, 1]; e.g. --gamma 0.99")
+        if self.n_steps < 1:
+            raise ConfigError(f"n_steps must be >= 1, got {self.n_steps}; e.g. --n-steps 2048")
+        if self.max_grad_norm is not None and self.max_grad_norm <= 0:
+            raise ConfigError("max_grad_norm must be > 0 or null (no clipping)")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ConfigError(f"hidden must list positive layer widths, got {self.hidden}; "
+                              f"pass --hidden 64,64")
+
+
+def run_defaults(**defaults: Any) -> Callable[[type[C]], type[C]]:
+    """Class decorator (under `@dataclass`): this algorithm's defaults for inherited fields.
+
+        @dataclass(frozen=True)
+        @run_defaults(env="Pendulum-v1", total_steps=100_000)
+        class Config(TorchRunConfig): ...
+
+    The field keeps its type, its docstring and its place in `--help`; only the default moves.
+    Mutable defaults (dicts, lists) get a fresh copy per instance.
+    """
+
+    def decorate(cls: type[C]) -> type[C]:
+        hints = {}
+        for base in cls.__mro__[1:]:
+            if dataclasses.is_dataclass(base):
+                hints = {**typing.get_type_hints(base), **hints}
+        annotations = dict(inspect.get_annotations(cls))
+        own = dict(annotations)
+        for name, value in defaults.items():
+            if name not in hints:
+                raise TypeError(f"run_defaults: {cls.__name__} inherits no field '{name}'")
+            own[name] = hints[name]
+            if isinstance(value, (dict, list, set)):
+                setattr(cls, name, field(default_factory=functools.partial(copy.deepcopy, value)))
+            else:
+                setattr(cls, name, value)
+        # inherited fields first, in the base's order, then the class's own (dataclass keeps a
+        # redeclared field at its base position anyway; this keeps __annotations__ tidy)
+        cls.__annotations__ = {**{k: own[k] for k in defaults}, **annotations}
+        return cls
+
+    return decorate
 
 
 def flag(name: str) -> str:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import copy
 import itertools
+import math
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from tdrl import fast
 
 # fp32_precision is "bf16" inside tdrl.utils.matmul_precision("bf16") blocks
 _MKLDNN_MATMUL = torch.backends.mkldnn.matmul
@@ -67,8 +71,67 @@ def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-@torch.no_grad()
 def polyak_update(target: nn.Module, online: nn.Module, rho: float) -> None:
     """φ_targ ← ρ φ_targ + (1 − ρ) φ, in place (lerp_ toward φ by 1 − ρ), one fused call."""
-    target_params = list(target.parameters())
-    torch._foreach_lerp_(target_params, list(online.parameters()), 1.0 - rho)
+    fast.lerp_(list(target.parameters()), list(online.parameters()), 1.0 - rho)
+
+
+def hard_update(target: nn.Module, online: nn.Module) -> None:
+    """φ_targ ← φ, in place."""
+    fast.copy_(list(target.parameters()), list(online.parameters()))
+
+
+def frozen_copy(module: nn.Module) -> nn.Module:
+    """A target network: same weights (φ_targ ← φ), never touched by an optimiser."""
+    return copy.deepcopy(module).requires_grad_(False)
+
+
+def relu_inplace() -> nn.Module:
+    """ReLU that overwrites the preceding Linear's output (its backward does not need it)."""
+    return nn.ReLU(inplace=True)
+
+
+def deterministic_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
+    """μ_θ(s) ∈ [-1, 1]^|A| (tanh output, rescaled to the env's bounds outside)."""
+    return mlp([obs_dim, *hidden, act_dim], relu_inplace, nn.Tanh)  # type: ignore[arg-type]
+
+
+class QEnsemble(nn.Module):
+    """n independent Q-networks Q_φ1..Q_φn as one module with stacked weights.
+
+    Layer k holds W_k: (n, fan_in, fan_out), so one batched product evaluates every member on the
+    same (s, a) batch: TD3's and SAC's twin critics cost one call per layer instead of two
+    networks' worth of Python and kernel launches, and one optimiser over a handful of tensors
+    updates both (their losses are summed; the members share no parameters, so each gets its own
+    gradient). Members are initialised like independent `nn.Linear`s: U(−1/√fan_in, 1/√fan_in).
+    """
+
+    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        sizes = [obs_dim + act_dim, *hidden, 1]
+        self.n = n
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in itertools.pairwise(sizes):
+            bound = 1.0 / math.sqrt(fan_in)
+            w = torch.empty(n, fan_in, fan_out).uniform_(-bound, bound)
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(torch.empty(n, 1, fan_out).uniform_(-bound, bound)))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                member: int | None = None) -> torch.Tensor:
+        """Q_φi(s, a) for every member i (or only `member`): (n, B), or (1, B)."""
+        x = torch.cat([obs, act], dim=-1)  # (B, |S| + |A|)
+        weights, biases = list(self.weights), list(self.biases)
+        if member is not None:  # TD3's actor only needs Q_φ1: skip the other members' FLOPs
+            weights = [w[member:member + 1] for w in weights]
+            biases = [b[member:member + 1] for b in biases]
+        h = x.expand(weights[0].shape[0], *x.shape)  # (n, B, d), a view: no copy
+        last = len(weights) - 1
+        for k, (w, b) in enumerate(zip(weights, biases, strict=True)):
+            h = batched_linear(h, w, b)  # (n, B, fan_out) = b + h @ W_k
+            if k < last:
+                # in place is safe (neither the product's nor the bias add's backward reads its
+                # output) and saves an allocation plus a pass over (n, B, width) memory
+                h = h.relu_()
+        return h.squeeze(-1)  # (n, B)

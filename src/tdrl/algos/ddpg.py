@@ -7,32 +7,26 @@
     line 15  φ_targ ← ρ φ_targ + (1 − ρ) φ,   θ_targ ← ρ θ_targ + (1 − ρ) θ
 
 Actions live in [-1, 1] (tanh actor) and are rescaled to the env's bounds by the shared loop
-(`tdrl.offpolicy`), so clip(·, a_Low, a_High) is clamp(·, −1, 1) and σ is in units of half the
+(`tdrl.loops.actor_critic`), so clip(·, a_Low, a_High) is clamp(·, −1, 1) and σ is in units of half the
 action range. Exploration noise is Gaussian as in the lecture (the paper used Ornstein–Uhlenbeck).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from tdrl.buffers import Batch
+from tdrl.config import ActorCriticConfig, run_defaults
+from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
-from tdrl.nets import polyak_update
-from tdrl.offpolicy import (
-    QEnsemble,
-    Spaces,
-    check_offpolicy_settings,
-    deterministic_actor,
-    frozen_copy,
-    maybe_compile,
-    tensor_policy,
-    train_offpolicy,
-)
-from tdrl.optim import adam, descend
+from tdrl.fast import adam, descend, maybe_compile
+from tdrl.loops.actor_critic import learner_state, train_actor_critic
+from tdrl.loops.offpolicy import tensor_policy
+from tdrl.nets import QEnsemble, deterministic_actor, frozen_copy, polyak_update
+from tdrl.replay import Batch
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -59,61 +53,13 @@ def pi_loss(q_pi: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class Config:
-    env: str = "Pendulum-v1"
-    """Gymnasium id of an env with a Box action space (MuJoCo: pip install 'tdrl[mujoco]')."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make."""
-    seed: int = 0
-    """Seed of networks, exploration noise, replay sampling and episode resets."""
-    total_steps: int = 100_000
-    """Environment steps to learn from (all envs together)."""
-    gamma: float = 0.99
-    """Discount factor γ."""
-    rho: float = 0.995
-    """Polyak factor ρ of line 15: φ_targ ← ρ φ_targ + (1 − ρ) φ (τ = 1 − ρ elsewhere)."""
-    actor_lr: float = 1e-3
-    """Adam step size for the policy μ_θ."""
-    critic_lr: float = 1e-3
-    """Adam step size for the Q-function Q_φ."""
-    actor_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of μ_θ (ReLU, tanh output)."""
-    critic_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of Q_φ (input: concatenated s and a)."""
+@run_defaults(env="Pendulum-v1", actor_lr=1e-3, critic_lr=1e-3, learning_starts=10_000)
+class Config(ActorCriticConfig):
     action_noise: float = 0.1
     """σ of the Gaussian exploration noise ε (line 4), in units of half the action range."""
-    buffer_size: int = 1_000_000
-    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
-    batch_size: int = 256
-    """|B|: transitions per gradient step."""
-    learning_starts: int = 10_000
-    """Uniform random actions and no updates for the first this many env steps."""
-    update_every: int = 1
-    """Env steps between bursts of updates ("if it's time to update")."""
-    utd_ratio: float = 1.0
-    """Update-to-data ratio: gradient steps per env step (a burst does update_every · utd)."""
-    compile: bool = False
-    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
-    precision: str = "auto"
-    """Matrix products of the updates: fp32, bf16 (oneDNN rounds their inputs to bfloat16,
-    float32 everywhere else; ~1.5x faster updates with AMX) or auto (bf16 on a CPU with AMX)."""
-    device: str = "cpu"
-    """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
-    num_envs: int = 1
-    """Parallel envs collecting transitions (1 keeps checkpoint resume exact)."""
-    eval_episodes: int = 10
-    """Deterministic-policy episodes at each evaluation (0: none)."""
-    eval_every: int = 0
-    """Evaluate every this many env steps (0: only at the end)."""
-    log_every: int = 1_000
-    """Log losses, sps and episode returns every this many env steps."""
-    checkpoint_every: int = 50_000
-    """Checkpoint every this many env steps, at the next episode end (0: only at the end)."""
-    threads: int = 1
-    """Torch intra-op threads (0 keeps torch's default)."""
 
     def __post_init__(self) -> None:
-        check_offpolicy_settings(self)
+        super().__post_init__()
         if self.action_noise < 0:
             raise ConfigError(f"action_noise must be >= 0, got {self.action_noise}")
 
@@ -191,13 +137,13 @@ class DDPG:
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
-    return train_offpolicy(cfg, run, lambda spaces, device: DDPG(cfg, spaces, device))
+    return train_actor_critic(cfg, run, lambda spaces, device: DDPG(cfg, spaces, device))
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """Deterministic μ_θ(s), rescaled to the env's action bounds."""
     cfg = payload["config"]
-    spaces = Spaces.from_state(payload["state"]["spaces"])
+    state, spaces = learner_state(payload)
     actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
-    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    actor.load_state_dict(state["actor"])
     return tensor_policy(actor.to(device).eval(), spaces, device)

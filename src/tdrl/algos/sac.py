@@ -18,28 +18,22 @@ finite where tanh saturates (1 − tanh² u underflows to 0 in float32 for |u| �
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tdrl.buffers import Batch
+from tdrl.config import ActorCriticConfig, run_defaults
+from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
-from tdrl.nets import linear, mlp, polyak_update
-from tdrl.offpolicy import (
-    QEnsemble,
-    Spaces,
-    check_offpolicy_settings,
-    frozen_copy,
-    maybe_compile,
-    relu_inplace,
-    tensor_policy,
-    train_offpolicy,
-)
-from tdrl.optim import adam, descend
+from tdrl.fast import adam, descend, maybe_compile
+from tdrl.loops.actor_critic import learner_state, train_actor_critic
+from tdrl.loops.offpolicy import tensor_policy
+from tdrl.nets import QEnsemble, frozen_copy, linear, mlp, polyak_update, relu_inplace
+from tdrl.replay import Batch
 from tdrl.run import Run
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # keeps σ_θ in [2e-9, 7.4]: no zero or exploding std
@@ -109,67 +103,19 @@ class SquashedGaussianActor(nn.Module):
 
 
 @dataclass(frozen=True)
-class Config:
-    env: str = "Pendulum-v1"
-    """Gymnasium id of an env with a Box action space (MuJoCo: pip install 'tdrl[mujoco]')."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make."""
-    seed: int = 0
-    """Seed of networks, policy samples, replay sampling and episode resets."""
-    total_steps: int = 100_000
-    """Environment steps to learn from (all envs together)."""
-    gamma: float = 0.99
-    """Discount factor γ."""
-    rho: float = 0.995
-    """Polyak factor ρ of line 15: φ_targ ← ρ φ_targ + (1 − ρ) φ (τ = 1 − ρ = 0.005)."""
-    actor_lr: float = 3e-4
-    """Adam step size for the policy π_θ."""
-    critic_lr: float = 3e-4
-    """Adam step size for both Q-functions."""
+@run_defaults(env="Pendulum-v1")
+class Config(ActorCriticConfig):
     alpha_lr: float = 3e-4
     """Adam step size for log α (when autotune_alpha)."""
-    actor_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of π_θ's trunk."""
-    critic_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of each Q_φi (input: concatenated s and a)."""
     alpha: float = 0.2
     """Entropy coefficient α; with autotune_alpha, its initial value."""
     autotune_alpha: bool = True
     """Tune α by gradient descent on J(α) toward the target entropy H̄ (Haarnoja et al. 2018b)."""
     target_entropy: float | None = None
     """H̄ for autotune_alpha; null means −|A| (the paper's heuristic)."""
-    buffer_size: int = 1_000_000
-    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
-    batch_size: int = 256
-    """|B|: transitions per gradient step."""
-    learning_starts: int = 5_000
-    """Uniform random actions and no updates for the first this many env steps."""
-    update_every: int = 1
-    """Env steps between bursts of updates ("if it's time to update")."""
-    utd_ratio: float = 1.0
-    """Update-to-data ratio: gradient steps per env step."""
-    compile: bool = False
-    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
-    precision: str = "auto"
-    """Matrix products of the updates: fp32, bf16 (oneDNN rounds their inputs to bfloat16,
-    float32 everywhere else; ~1.5x faster updates with AMX) or auto (bf16 on a CPU with AMX)."""
-    device: str = "cpu"
-    """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
-    num_envs: int = 1
-    """Parallel envs collecting transitions (1 keeps checkpoint resume exact)."""
-    eval_episodes: int = 10
-    """Deterministic-policy (tanh of the mean) episodes at each evaluation (0: none)."""
-    eval_every: int = 0
-    """Evaluate every this many env steps (0: only at the end)."""
-    log_every: int = 1_000
-    """Log losses, α, entropy, sps and episode returns every this many env steps."""
-    checkpoint_every: int = 50_000
-    """Checkpoint every this many env steps, at the next episode end (0: only at the end)."""
-    threads: int = 1
-    """Torch intra-op threads (0 keeps torch's default)."""
 
     def __post_init__(self) -> None:
-        check_offpolicy_settings(self)
+        super().__post_init__()
         if not self.alpha > 0:
             raise ConfigError(f"alpha must be > 0, got {self.alpha}; pass --alpha 0.2")
         if not self.alpha_lr > 0:
@@ -279,13 +225,13 @@ class SAC:
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
-    return train_offpolicy(cfg, run, lambda spaces, device: SAC(cfg, spaces, device))
+    return train_actor_critic(cfg, run, lambda spaces, device: SAC(cfg, spaces, device))
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """Deterministic tanh(μ_θ(s)), rescaled to the env's action bounds."""
     cfg = payload["config"]
-    spaces = Spaces.from_state(payload["state"]["spaces"])
+    state, spaces = learner_state(payload)
     actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
-    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    actor.load_state_dict(state["actor"])
     return tensor_policy(actor.to(device).eval().mean_action, spaces, device)

@@ -14,26 +14,20 @@ Actions live in [-1, 1]; noise scales σ, σ̃ and c are in units of half the ac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from tdrl.buffers import Batch
+from tdrl.config import ActorCriticConfig, run_defaults
+from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
-from tdrl.nets import polyak_update
-from tdrl.offpolicy import (
-    QEnsemble,
-    Spaces,
-    check_offpolicy_settings,
-    deterministic_actor,
-    frozen_copy,
-    maybe_compile,
-    tensor_policy,
-    train_offpolicy,
-)
-from tdrl.optim import adam, descend
+from tdrl.fast import adam, descend, maybe_compile
+from tdrl.loops.actor_critic import learner_state, train_actor_critic
+from tdrl.loops.offpolicy import tensor_policy
+from tdrl.nets import QEnsemble, deterministic_actor, frozen_copy, polyak_update
+from tdrl.replay import Batch
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -67,27 +61,8 @@ def pi_loss(q1_pi: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class Config:
-    env: str = "Pendulum-v1"
-    """Gymnasium id of an env with a Box action space (MuJoCo: pip install 'tdrl[mujoco]')."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make."""
-    seed: int = 0
-    """Seed of networks, exploration and smoothing noise, replay sampling and episode resets."""
-    total_steps: int = 100_000
-    """Environment steps to learn from (all envs together)."""
-    gamma: float = 0.99
-    """Discount factor γ."""
-    rho: float = 0.995
-    """Polyak factor ρ: φ_targ ← ρ φ_targ + (1 − ρ) φ (the paper's τ = 1 − ρ = 0.005)."""
-    actor_lr: float = 3e-4
-    """Adam step size for the policy μ_θ."""
-    critic_lr: float = 3e-4
-    """Adam step size for both Q-functions."""
-    actor_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of μ_θ (ReLU, tanh output)."""
-    critic_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of each Q_φi (input: concatenated s and a)."""
+@run_defaults(env="Pendulum-v1", learning_starts=25_000)
+class Config(ActorCriticConfig):
     action_noise: float = 0.1
     """σ of the Gaussian exploration noise (line 4), in units of half the action range."""
     target_noise: float = 0.2
@@ -96,38 +71,9 @@ class Config:
     """c: the smoothing noise is clipped to [−c, c] (trick 3)."""
     policy_delay: int = 2
     """Critic steps per policy and target update (trick 2)."""
-    buffer_size: int = 1_000_000
-    """Capacity of the replay buffer D (oldest transitions are overwritten)."""
-    batch_size: int = 256
-    """|B|: transitions per gradient step."""
-    learning_starts: int = 25_000
-    """Uniform random actions and no updates for the first this many env steps."""
-    update_every: int = 1
-    """Env steps between bursts of updates ("if it's time to update")."""
-    utd_ratio: float = 1.0
-    """Update-to-data ratio: critic gradient steps per env step."""
-    compile: bool = False
-    """torch.compile the loss computations (pays compile time once; helps mostly on GPU)."""
-    precision: str = "auto"
-    """Matrix products of the updates: fp32, bf16 (oneDNN rounds their inputs to bfloat16,
-    float32 everywhere else; ~1.5x faster updates with AMX) or auto (bf16 on a CPU with AMX)."""
-    device: str = "cpu"
-    """cpu, cuda, cuda:N or auto (small MLPs are often fastest on the CPU)."""
-    num_envs: int = 1
-    """Parallel envs collecting transitions (1 keeps checkpoint resume exact)."""
-    eval_episodes: int = 10
-    """Deterministic-policy episodes at each evaluation (0: none)."""
-    eval_every: int = 0
-    """Evaluate every this many env steps (0: only at the end)."""
-    log_every: int = 1_000
-    """Log losses, sps and episode returns every this many env steps."""
-    checkpoint_every: int = 50_000
-    """Checkpoint every this many env steps, at the next episode end (0: only at the end)."""
-    threads: int = 1
-    """Torch intra-op threads (0 keeps torch's default)."""
 
     def __post_init__(self) -> None:
-        check_offpolicy_settings(self)
+        super().__post_init__()
         for name in ("action_noise", "target_noise", "noise_clip"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -219,13 +165,13 @@ class TD3:
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
-    return train_offpolicy(cfg, run, lambda spaces, device: TD3(cfg, spaces, device))
+    return train_actor_critic(cfg, run, lambda spaces, device: TD3(cfg, spaces, device))
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """Deterministic μ_θ(s), rescaled to the env's action bounds."""
     cfg = payload["config"]
-    spaces = Spaces.from_state(payload["state"]["spaces"])
+    state, spaces = learner_state(payload)
     actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
-    actor.load_state_dict(payload["state"]["agent"]["actor"])
+    actor.load_state_dict(state["actor"])
     return tensor_policy(actor.to(device).eval(), spaces, device)

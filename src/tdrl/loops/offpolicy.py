@@ -1,0 +1,230 @@
+"""The off-policy loop, written once for DQN, DDPG, TD3 and SAC: their Algorithm 1's lines 3–8 and
+17–18 (collect with the current policy, store (s, a, r, s', d) in D, reset at episode ends,
+decide when it is "time to update"), plus logging, evaluation, best.pt and checkpoints.
+
+The algorithm modules keep the math: an `OffPolicyAgent` owns its networks, optimisers and
+replay memory, and its `update` is the paper's inner loop. The loop owns the schedule.
+
+Resume. With `num_envs == 1` every episode's reset is seeded from (seed, episode), and periodic
+checkpoints are written only at episode ends, holding the agent (networks, optimisers, replay),
+the loop's counters and every RNG state: a resumed CPU run then repeats the uninterrupted one
+exactly, evaluations and best.pt included. With several envs a checkpoint is taken mid-episode
+and the resumed run continues from fresh resets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from tdrl.config import OffPolicyConfig
+from tdrl.envs import make_env
+from tdrl.envs.spaces import Spaces
+from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
+from tdrl.evaluation import Policy, episode_seed
+from tdrl.run import EpisodeStats, Every, Run, rng_states, set_rng_states
+from tdrl.utils import flush_denormals, resolve_device, seed_everything
+
+
+class OffPolicyAgent(Protocol):
+    """What the loop needs from an off-policy algorithm. Actions are in the agent's own form
+    (DQN: action indices; DDPG/TD3/SAC: the normalised box [-1, 1]^|A|)."""
+
+    def random_actions(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Uniform random actions for n envs (line 4 before learning starts)."""
+        ...
+
+    def explore(self, obs: np.ndarray, step: int, rng: np.random.Generator) -> np.ndarray:
+        """Behaviour actions for a batch of observations (line 4)."""
+        ...
+
+    def to_env(self, act: np.ndarray) -> np.ndarray:
+        """The actions as the env takes them."""
+        ...
+
+    def store(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
+              terminated: np.ndarray, truncated: np.ndarray, reset_obs: np.ndarray) -> None:
+        """Line 6: put the transitions into D; `next_obs` is the true s' where an episode ended,
+        `reset_obs` what the env returned (already the next episode's first observation)."""
+        ...
+
+    def episode_reset(self, obs: np.ndarray) -> None:
+        """The loop reset the envs itself (seeded); `obs` replaces the autoreset observation."""
+        ...
+
+    def updates_due(self, step: int, prev: int, n_updates: int) -> int:
+        """How many gradient steps are due now (called when the update schedule fires)."""
+        ...
+
+    def update(self, n: int, step: int, n_updates: int) -> dict[str, torch.Tensor]:
+        """Lines 11–15, n times; returns detached tensors only (the loop logs them)."""
+        ...
+
+    def policy(self) -> Policy:
+        """The deterministic policy for evaluation (greedy / mean action)."""
+        ...
+
+    def state_dict(self, with_buffer: bool) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+AgentFactory = Callable[[gym.vector.VectorEnv, torch.device], OffPolicyAgent]
+
+
+def train_offpolicy(cfg: OffPolicyConfig, run: Run, make_agent: AgentFactory,
+                    make_envs: Callable[[], gym.vector.VectorEnv] | None = None,
+                    make_eval_env: Callable[[], gym.Env] | None = None,
+                    update_every: int = 1) -> dict[str, Any]:
+    """Algorithm 1's outer loop for any `OffPolicyAgent`; returns the run's summary."""
+    with flush_denormals():  # Adam's second moments decay into slow denormal floats
+        loop = _Loop(cfg, run, make_agent, make_envs, make_eval_env, update_every)
+        return loop.run()
+
+
+def tensor_policy(actor_fn: Callable[[torch.Tensor], torch.Tensor], spaces: Spaces,
+                  device: torch.device | str = "cpu") -> Policy:
+    """One observation in, one env action out, deterministic (for evaluation and `tdrl eval`)."""
+
+    @torch.inference_mode()
+    def policy(obs: Any) -> np.ndarray:
+        s = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1), device=device)
+        return spaces.to_env(actor_fn(s)[0].cpu().numpy())
+
+    return policy
+
+
+def game_scores(infos: dict[str, Any]) -> list[float]:
+    """Real scores of the Atari games that ended this step (SAME_STEP: in `final_info`)."""
+    final = infos.get("final_info", {})
+    if "_game_score" not in final:
+        return []
+    return [float(x) for x in final["game_score"][final["_game_score"]]]
+
+
+class _Loop:
+    """One run's state between steps; `run()` is the loop itself."""
+
+    def __init__(self, cfg: OffPolicyConfig, run: Run, make_agent: AgentFactory,
+                 make_envs: Callable[[], gym.vector.VectorEnv] | None,
+                 make_eval_env: Callable[[], gym.Env] | None, update_every: int):
+        self.cfg, self.run_ = cfg, run
+        self.device = resolve_device(cfg.device)
+        self.rng = seed_everything(cfg.seed)
+        self.envs = make_envs() if make_envs else make_vec_env(cfg.env, cfg.num_envs,
+                                                               cfg.env_kwargs)
+        self.make_eval_env = make_eval_env or (lambda: make_env(cfg.env, **cfg.env_kwargs))
+        self.agent = make_agent(self.envs, self.device)
+        self.every_update, self.every_log = Every(update_every), Every(cfg.log_every)
+        self.every_eval, self.every_ckpt = Every(cfg.eval_every), Every(cfg.checkpoint_every)
+        self.step, self.episode, self.n_updates = run.start_step, 0, 0
+        self.stats = EpisodeStats(self.step)
+        self.scores: list[float] = []
+        self.metrics: dict[str, torch.Tensor] = {}
+        self.learn_from = cfg.learning_starts
+        if run.resume_state is not None:
+            self._restore(run.resume_state)
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        loop = state["loop"]
+        set_rng_states(loop["rng"], self.rng)
+        self.episode, self.n_updates = int(loop["episode"]), int(loop["n_updates"])
+        self.stats.load_state_dict(loop["stats"])
+        self.scores = [float(s) for s in loop["scores"]]
+        if not state["agent"].get("with_buffer", True):
+            # D starts empty without a saved buffer: refill it before updating again
+            self.learn_from = self.step + max(self.cfg.learning_starts, self.cfg.batch_size)
+
+    def state(self) -> dict[str, Any]:
+        return {"agent": self.agent.state_dict(self.cfg.save_buffer),
+                "loop": {"rng": rng_states(self.rng), "episode": self.episode,
+                         "n_updates": self.n_updates, "stats": self.stats.state_dict(),
+                         "scores": list(self.scores)}}
+
+    def reset(self) -> np.ndarray:
+        # line 8, seeded by the episode index so a resumed run sees the same starts
+        obs, _ = self.envs.reset(seed=episode_seed(self.cfg.seed, self.episode, stream=0))
+        self.agent.episode_reset(obs)
+        return obs
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.step < self.cfg.learning_starts:  # line 4: uniform actions cover the space
+            return self.agent.random_actions(self.cfg.num_envs, self.rng)
+        return self.agent.explore(obs, self.step, self.rng)
+
+    def env_step(self, obs: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Lines 4–8 for all envs; returns the next observation and whether env 0's episode
+        ended (single-env runs reset it here, seeded)."""
+        act = self.act(obs)
+        # lines 5–7: execute, observe, store; s' is the true final obs where an episode ended,
+        # and only termination sets d = 1 (a time-limit truncation still bootstraps)
+        next_obs, rew, terminated, truncated, infos = self.envs.step(self.agent.to_env(act))
+        self.agent.store(obs, act, rew, real_next_obs(next_obs, infos), terminated, truncated,
+                         next_obs)
+        self.stats.add(finished_episodes(infos))
+        self.scores += game_scores(infos)
+        ended = bool(terminated[0] or truncated[0])
+        if self.cfg.num_envs == 1 and ended:
+            self.episode += 1
+            return self.reset(), True
+        # several envs: SAME_STEP autoreset already started the next episodes; count them
+        self.episode += int(np.sum(terminated | truncated))
+        return next_obs, ended
+
+    def learn(self, prev: int) -> None:
+        """Lines 9–16: "if it's time to update", the gradient steps the agent says are due."""
+        if self.step < self.learn_from or not self.every_update.due(prev, self.step):
+            return
+        due = self.agent.updates_due(self.step, prev, self.n_updates)
+        if due > 0:
+            # keeps the latest value of every metric (TD3's loss/pi is only on delayed steps)
+            self.metrics.update(self.agent.update(due, self.step, self.n_updates))
+            self.n_updates += due
+
+    def log(self) -> None:
+        out: dict[str, Any] = {k: v for k, v in self.metrics.items() if k != "td_abs"}
+        out |= {"train/updates": self.n_updates, **self.stats.metrics(self.step)}
+        if self.scores:
+            out["train/game_score"] = float(np.mean(self.scores))
+            self.scores = []
+        self.run_.log(self.step, out)
+
+    def evaluate(self) -> dict[str, float]:
+        best = (lambda: self.agent.state_dict(False)) if self.cfg.save_best else None
+        return self.run_.evaluate(self.step, self.agent.policy(), self.make_eval_env,
+                                  self.cfg.eval_episodes, self.cfg.seed, best)
+
+    def run(self) -> dict[str, Any]:
+        cfg, run = self.cfg, self.run_
+        obs = self.reset()
+        progress = run.progress(cfg.total_steps, run.algo)
+        ckpt_due = False  # single env: a due checkpoint waits for the episode's end
+        while self.step < cfg.total_steps:
+            prev = self.step
+            obs, ended = self.env_step(obs)
+            self.step += cfg.num_envs
+            self.learn(prev)
+            if self.every_log.due(prev, self.step):
+                self.log()
+            # the last step is evaluated once, after the loop
+            if self.every_eval.due(prev, self.step) and self.step < cfg.total_steps:
+                self.evaluate()
+            ckpt_due = ckpt_due or self.every_ckpt.due(prev, self.step)
+            if ckpt_due and (cfg.num_envs > 1 or ended):
+                ckpt_due = False
+                run.save_checkpoint(self.step, self.state())
+            progress.update(self.step, ret=run.last_logged.get("train/episode_return",
+                                                               float("nan")))
+        progress.close()
+        self.envs.close()
+        run.save_checkpoint(self.step, self.state())
+        summary: dict[str, Any] = {"steps": self.step, "episodes": self.episode,
+                                   "updates": self.n_updates}
+        if cfg.eval_episodes:
+            summary |= self.evaluate()
+        return summary | run.best_summary()
