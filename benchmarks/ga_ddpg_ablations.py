@@ -51,7 +51,7 @@ def main() -> None:
                    help="DAgger action label on learner states (expert: back to the pre-grasp off "
                         "the corridor, which collapsed BC + DAgger to 2.5%% in RESULTS)")
     p.add_argument("--lam", type=float, default=0.005,
-                   help="λ of the −Q term (RL variants; the preset's, RESULTS session 10)")
+                   help="λ of the −Q term (RL variants; the preset's)")
     p.add_argument("--q-norm", type=lambda v: v.lower() in ("1", "true", "yes"), default=True,
                    help="divide Q by its batch mean |Q| in the actor loss (TD3+BC)")
     p.add_argument("--out", type=Path, default=Path("runs/ga_ddpg_ablations"))

@@ -69,10 +69,6 @@ def main() -> None:
     p.add_argument("--eval-every", type=int, default=1_000)
     p.add_argument("--held-out", type=float, default=0.1, help="share of episodes held out")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--wrist-turn-deg", type=float, default=0.0,
-                   help="augment the BC batches with wrist turns up to ± this (ga_ddpg's "
-                        "wrist_turn_deg); the held-out states stay as recorded")
-    p.add_argument("--wrist-turn-share", type=float, default=0.5)
     ns = p.parse_args()
     torch.manual_seed(ns.seed)
     states = [ga_ddpg.load_expert_dataset(path) for path in ns.datasets]
@@ -83,23 +79,13 @@ def main() -> None:
     # the preset's encoder, batch and step size (configs/ga_ddpg/tdrl-PandaGrasp-v0.yaml)
     cfg = ga_ddpg.Config(env_kwargs={"num_points": state["points"].shape[1],
                                      "include_gripper_points": True},
-                         point_widths=(32, 64, 128), batch_size=64, use_rl=False, seed=ns.seed,
-                         wrist_turn_deg=ns.wrist_turn_deg, wrist_turn_share=ns.wrist_turn_share)
+                         point_widths=(32, 64, 128), batch_size=64, use_rl=False, seed=ns.seed)
     bounds = GraspConfig()  # the env's action bounds, as the env gives them to GA-DDPG
     agent = ga_ddpg.GADDPG(cfg, bounds.max_translation, np.deg2rad(bounds.max_rotation_deg))
     val = held_out.batch(torch.arange(min(len(held_out), 2_000)))
     labels = val.expert_act.numpy()
     yaw = wrist_yaw_deg(val.goal)
     mid = (np.abs(yaw) > 15) & (np.abs(yaw) < 75) & (val.goal[:, 2, 2].numpy() > 0.9)
-    turned = None
-    if ns.wrist_turn_deg > 0:  # the held-out states turned too: can the net read the turn?
-        torch.manual_seed(ns.seed + 1)
-        turned = ga_ddpg.turn_about_wrist(val, np.deg2rad(ns.wrist_turn_deg), 1.0,
-                                          cfg.expert_config(), agent.max_t, agent.max_r,
-                                          agent.control_points)
-        turned_yaw = wrist_yaw_deg(turned.goal)
-        turned_mid = (np.abs(turned_yaw) > 15) & (np.abs(turned_yaw) < 75) & (
-            turned.goal[:, 2, 2].numpy() > 0.9)
     print(f"{len(train)} training steps, {len(held_out)} held out; "
           f"{int(mid.sum())} held-out top-down states with 15-75° of wrist rotation to go")
     # references: how the labels follow the goal, and what the cloud's principal axis tells
@@ -117,18 +103,13 @@ def main() -> None:
             continue
         with torch.no_grad():
             pred = agent.actor(val.obs)
-            l_pose = float(agent.bc_loss(pred, val))
+            l_pose = float(ga_ddpg.bc_loss(pred, val, agent.control_points, agent.max_t,
+                                           agent.max_r))
         pred = pred.numpy()
         corr = " ".join(f"{np.corrcoef(pred[:, k], labels[:, k])[0, 1]:+.2f}" for k in range(6))
         agree = float(np.mean(np.sign(pred[mid, 5]) == np.sign(yaw[mid])))
         line = (f"{i:7d} | {l_pose:.4f} | {corr} | {np.abs(pred[:, 3:]).mean():.3f} / "
                 f"{np.abs(labels[:, 3:]).mean():.3f} | {agree:.2f}")
-        if turned is not None:
-            with torch.no_grad():
-                pred_turned = agent.actor(turned.obs).numpy()
-            line += (" | turned held-out states: "
-                     f"{np.mean(np.sign(pred_turned[turned_mid, 5]) == np.sign(turned_yaw[turned_mid])):.2f}"
-                     f" of {int(turned_mid.sum())}")
         print(line)
     print(f"{time.process_time() - start:.0f} CPU s")
 

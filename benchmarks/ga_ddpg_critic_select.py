@@ -20,10 +20,24 @@ import numpy as np
 import torch
 
 from tdrl import checkpoint
-from tdrl.algos.ga_ddpg import GADDPG, Config, critic_pick, make_eval_env
+from tdrl.algos.ga_ddpg import GADDPG, Config
+from tdrl.algos.ga_ddpg_train import make_eval_env
 from tdrl.config import from_dict
 from tdrl.evaluation import Policy, evaluate_policy
-from tdrl.grasp_data import obs_to_tensors
+from tdrl.grasp_data import PointObs, obs_to_tensors
+
+
+def critic_pick(critic: torch.nn.Module, obs: PointObs, mu: torch.Tensor, eps: torch.Tensor
+                ) -> torch.Tensor:
+    """argmax over {μ, μ + ε_1, …, μ + ε_{K−1}} (clipped to [−1, 1]) of min_i Q_φi(s, ·) for
+    one state: obs a batch of one, mu (1, 6), eps (K − 1, 6); returns (6,). Candidate 0 is μ
+    itself, so the pick never rates below it."""
+    cand = torch.cat([mu, (mu + eps).clamp(-1.0, 1.0)])
+    k = len(cand)
+    many = PointObs(obs.points.expand(k, -1, -1), obs.time_left.expand(k, -1),
+                    None if obs.gripper_points is None else obs.gripper_points.expand(k, -1, -1))
+    q = critic(many, cand).min(dim=0).values  # (K,)
+    return cand[int(q.argmax())]
 
 
 def critic_select(agent: GADDPG, k: int, sigma: float, use_target: bool, seed: int) -> Policy:

@@ -28,8 +28,6 @@ select_episodes: 200
 select_split: train
 select_every: 3000
 select_from: 6000
-wrist_turn_deg: 0.0
-wrist_turn_share: 0.5
 actor_aux: false
 actor_aux_weight: 1.0
 critic_aux: true
@@ -41,7 +39,6 @@ rho: 0.995
 actor_lr: 0.0003
 critic_lr: 0.0003
 online_fresh_optimizer: true
-online_lr_decay: false
 point_widths:
 - 32
 - 64
@@ -52,8 +49,6 @@ critic_hidden:
 - 256
 critic_fusion: early
 action_noise: 0.0
-conservative_alpha: 0.0
-conservative_sigma: 0.1
 target_noise: 0.2
 noise_clip: 0.5
 policy_delay: 1
