@@ -1,4 +1,4 @@
-"""`tdrl` command line: train | eval | plot | list | grasp.
+"""`tdrl` command line: train | eval | plot | list | grasp | sweep | report.
 
 User errors print one line (`tdrl: error: ...`) and exit with code 2, never a traceback.
 """
@@ -21,6 +21,8 @@ EXAMPLES = """examples:
   tdrl train --resume runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000
   tdrl eval runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000 --episodes 20 --json
   tdrl plot runs/q_learning-* --out curves.png
+  tdrl sweep q_learning --env tdrl/GridWorld-v0 --seeds 0-4 --grid lr=0.1,0.5 --out sweeps/ql
+  tdrl report sweeps/ql
   tdrl list
 """
 
@@ -184,14 +186,39 @@ def cmd_grasp(argv: list[str]) -> int:
     return grasp_main(argv)
 
 
+def _needs_sweep_extra(e: ModuleNotFoundError) -> UserError:
+    return UserError(f"`tdrl sweep` and `tdrl report` need the sweep extra (missing '{e.name}'); "
+                     f"run: pip install 'tdrl[sweep]'")
+
+
+def cmd_sweep(argv: list[str]) -> int:
+    try:
+        import ray.tune  # noqa: F401  (checked here so the message names the extra)
+    except ModuleNotFoundError as e:
+        raise _needs_sweep_extra(e) from e
+    from tdrl.experiments.sweep import main as sweep_main
+
+    return sweep_main(argv)
+
+
+def cmd_report(argv: list[str]) -> int:
+    try:
+        import rliable  # noqa: F401
+    except ModuleNotFoundError as e:
+        raise _needs_sweep_extra(e) from e
+    from tdrl.experiments.report import main as report_main
+
+    return report_main(argv)
+
+
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "plot": cmd_plot, "list": cmd_list,
-            "grasp": cmd_grasp}
+            "grasp": cmd_grasp, "sweep": cmd_sweep, "report": cmd_report}
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: tdrl {train,eval,plot,list,grasp} ...\n\n" + EXAMPLES)
+        print("usage: tdrl {train,eval,plot,list,grasp,sweep,report} ...\n\n" + EXAMPLES)
         return 0
     if argv[0] == "--version":
         from tdrl import __version__
