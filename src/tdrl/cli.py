@@ -122,11 +122,15 @@ def cmd_eval(argv: list[str]) -> int:
                    metavar="K=V,...", help="extra gymnasium.make kwargs, e.g. split=test")
     p.add_argument("--split", help="object split for grasping envs (train | test | shapes); "
                    "the same as --env-kwargs split=...")
+    p.add_argument("--objects", metavar="PATH", help="grasping envs: the user's objects (a folder "
+                   "or glob of .urdf / .obj files); the same as --env-kwargs objects=PATH")
     p.add_argument("--video", type=Path, metavar="DIR", help="record every episode as MP4 into DIR")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     ns = p.parse_args(argv)
     if ns.split is not None:
         ns.env_kwargs = {**ns.env_kwargs, "split": ns.split}
+    if ns.objects is not None:
+        ns.env_kwargs = {**ns.env_kwargs, "objects": ns.objects}
     result = evaluate(ns.path, ns.episodes, checkpoint_file=ns.checkpoint, seed=ns.seed,
                       video_dir=ns.video, device=ns.device, env_kwargs=ns.env_kwargs)
     if ns.json:
