@@ -42,5 +42,5 @@ def test_snippet_runs(name, code, tmp_path, monkeypatch):
         (tmp_path / sub).symlink_to(ROOT / sub)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    exec(compile(code, name, "exec"), {"__name__": "__snippet__"})  # noqa: S102
+    exec(compile(code, name, "exec"), {"__name__": "__snippet__"})
     assert os.getcwd() == str(tmp_path)

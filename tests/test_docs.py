@@ -23,7 +23,8 @@ def test_site_builds_strict(tmp_path):
                           timeout=300)
     warnings = [line for line in (proc.stdout + proc.stderr).splitlines()
                 if line.startswith(("WARNING", "ERROR"))]
-    assert proc.returncode == 0, "mkdocs build --strict failed:\n" + "\n".join(warnings or [proc.stderr[-3000:]])
+    report = "\n".join(warnings or [proc.stderr[-3000:]])
+    assert proc.returncode == 0, "mkdocs build --strict failed:\n" + report
     for page in ("index.html", "tabular/index.html", "api/index.html", "cli/index.html",
                  "benchmarks/index.html", "results/ga_ddpg/index.html"):
         assert (tmp_path / "site" / page).is_file(), page

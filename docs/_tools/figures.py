@@ -14,8 +14,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 IMG = ROOT / "docs" / "img"
@@ -81,11 +81,12 @@ def gridworld() -> None:
 
 
 def ga_ddpg_rows() -> None:
-    rows = [("ga_ddpg/offline_bc", "offline BC"), ("ga_ddpg/bc_dagger_goal_aux_1", "BC + DAgger + actor goal head"),
+    rows = [("ga_ddpg/offline_bc", "offline BC"),
+            ("ga_ddpg/bc_dagger_goal_aux_1", "BC + DAgger + actor goal head"),
             ("ga_ddpg/actor_aux_1", "GA-DDPG + actor goal head"), ("ga_ddpg/lam_0.02", "GA-DDPG, λ = 0.02"),
             ("ga_ddpg/preset", "GA-DDPG, λ = 0.005 (preset)"), ("ga_ddpg/bc_dagger", "BC + DAgger")]
     fig, ax = plt.subplots(figsize=(7.2, 3.4))
-    for i, (rid, label) in enumerate(rows):
+    for i, (rid, _) in enumerate(rows):
         r = record(rid)
         per = r["extra"]["per_seed"]
         ax.scatter(per, [i] * len(per), color="C0", s=18, alpha=0.6, zorder=3)
