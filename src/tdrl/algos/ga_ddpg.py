@@ -36,8 +36,6 @@ from tdrl.grasp_data import GraspBatch, obs_to_tensors
 from tdrl.nets import frozen_copy, polyak_update
 from tdrl.pointnet import GraspActor, GraspCritic
 
-# ---- the math ----------------------------------------------------------------------------
-
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean of x over the rows where mask = 1 (0 if none: a batch without labels adds no loss)."""
@@ -78,19 +76,17 @@ def actor_objective(l_bc: torch.Tensor, q_pi: torch.Tensor, l_aux: torch.Tensor,
 
 
 def critic_objective(q: torch.Tensor, y: torch.Tensor, l_aux: torch.Tensor) -> torch.Tensor:
-    """L_Q = Σ_i smoothL1(Q_φi(s, a), y) + L_AUX^Q; q (2, B), y (B,)."""
+    """L_Q = Σ_i smoothL1(Q_φi(s, a), y) + L_AUX^Q; q (2, B), y (B,). Smooth-L1 as the paper
+    has it, so not TD3's squared-error `q_loss`."""
     return F.smooth_l1_loss(q, y.expand_as(q), reduction="none").mean(dim=1).sum() + l_aux
-
-
-# ---- config ------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 @run_defaults(env="tdrl/PandaGrasp-v0", env_kwargs={"num_points": 256, "include_gripper_points": True},
               total_steps=20_000, eval_episodes=50, log_every=500, checkpoint_every=5_000)
 class Config(TorchRunConfig):
-    """GA-DDPG's own knobs; `total_steps` counts online env steps (offline: extra updates),
-    `env_kwargs` must not hold `split` (train_split / eval_split do), `num_envs` must be 1."""
+    """`total_steps` counts online env steps (offline: updates); `env_kwargs` holds no `split`
+    (train_split / eval_split do); `num_envs` must be 1."""
 
     train_split: str = "train"
     """Object split of the training env (expert data and online episodes)."""
@@ -99,8 +95,7 @@ class Config(TorchRunConfig):
     expert_episodes: int = 3_000
     """Offline expert episodes in D_expert (phase 1)."""
     dataset: str | None = None
-    """A D_expert file (`expert_dataset.pt` of an earlier run, or `tdrl grasp collect`'s .npz)
-    to load instead of collecting."""
+    """A D_expert to load instead of collecting: a run's `expert_dataset.pt`, a collect .npz."""
     init_checkpoint: str | None = None
     """A ga_ddpg checkpoint whose actor and critic (and their targets) to start from, e.g. a
     BC run's; optimisers, counters and buffers start fresh. The widths must match."""
@@ -135,13 +130,11 @@ class Config(TorchRunConfig):
     use_rl: bool = True
     """TD3 critic and the λ(−Q) actor term (false: behaviour cloning only)."""
     act_with_target: bool = False
-    """Deploy μ_θtarg, the Polyak average of μ_θ, as the policy (evaluation, `tdrl eval`,
-    export); μ_θ still drives the learner's episodes. +3 points held-out success for the
-    preset's last online updates (RESULTS_ga_ddpg.md)."""
+    """Deploy μ_θtarg, the Polyak average of μ_θ (μ_θ still drives the learner's episodes):
+    +3 points held-out success for the preset's last online updates (RESULTS_ga_ddpg.md)."""
     select_episodes: int = 0
-    """Model selection: from select_from online steps on, every select_every steps (and at the
-    end), the deployed actor plays this many episodes on select_split and the best-scoring one
-    becomes the run's policy. 0: the last actor."""
+    """Model selection: from select_from on, every select_every online steps and at the end, the
+    deployed actor plays this many select_split episodes; the best becomes the run's policy."""
     select_split: str = "train"
     """Object split of the validation episodes (never the held-out objects)."""
     select_every: int = 3_000
@@ -229,11 +222,9 @@ class Config(TorchRunConfig):
         for name in ("batch_size", "expert_buffer_size", "online_buffer_size", "policy_delay"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.pretrain_updates < 0 or self.updates_per_step < 0:
-            raise ConfigError("pretrain_updates and updates_per_step must be >= 0")
-        if self.pretrain_critic_updates is not None and self.pretrain_critic_updates < 0:
-            raise ConfigError(f"pretrain_critic_updates must be >= 0 (or null: all), got "
-                              f"{self.pretrain_critic_updates}")
+        if min(self.pretrain_updates, self.pretrain_critic_updates or 0, self.updates_per_step) < 0:
+            raise ConfigError("pretrain_updates, pretrain_critic_updates (or null: all) and "
+                              "updates_per_step must be >= 0")
         try:
             self.expert_config()
         except ValueError as e:
@@ -245,9 +236,6 @@ class Config(TorchRunConfig):
     def expert_config(self) -> ExpertConfig:
         """The expert's settings this config asks for (its goal set's approach tilts)."""
         return ExpertConfig(tilts_deg=tuple(self.expert_tilts_deg))
-
-
-# ---- the agent ---------------------------------------------------------------------------
 
 
 def _descend(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -271,8 +259,7 @@ class GADDPG:
         self.reset_optimizers()
         self.control_points = gt.gripper_control_points(device)  # P of L_POSE
         self.n_updates = 0
-        # model selection: the best validation-scored copy of the deployed actor so far, its
-        # success rate and the online step it was taken at
+        # model selection: the best validated copy of the deployed actor, its score and step
         self.actor_deploy: GraspActor | None = None
         self.deploy_score, self.deploy_step = -1.0, -1
 
@@ -283,7 +270,7 @@ class GADDPG:
 
     def critic_step(self, b: GraspBatch) -> dict[str, torch.Tensor]:
         cfg = self.cfg
-        with torch.no_grad():  # y is a fixed regression target
+        with torch.no_grad():  # y is a fixed regression target; TD3's own a' and y, unchanged
             mu_next = self.actor_targ(b.next_obs)
             a2 = smoothed_target_action(mu_next, cfg.target_noise * torch.randn_like(mu_next),
                                         cfg.noise_clip)
@@ -347,8 +334,7 @@ class GADDPG:
         return True
 
     def policy(self, noise: float = 0.0, actor: GraspActor | None = None) -> Policy:
-        """a = μ(s) (+ N(0, noise²), clipped) for one observation, μ = `actor` (e.g.
-        `candidate()`, `deployed()`), μ_θ by default."""
+        """a = μ(s) (+ N(0, noise²), clipped) for one observation; μ = `actor`, μ_θ by default."""
         actor = self.actor if actor is None else actor
 
         def act(obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -403,14 +389,10 @@ def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     return policy
 
 
-_PHASES = ("train", "make_eval_env", "export_policy", "load_expert_dataset")
-
-
 def __getattr__(name: str) -> Any:
-    """`train` and the other phase functions live in `ga_ddpg_train`, which imports this
-    module; they are looked up here (PEP 562) so that the registry finds `train` in
-    `tdrl.algos.ga_ddpg` whichever of the two modules is imported first."""
-    if name in _PHASES:
+    """The phases live in `ga_ddpg_train`, which imports this module: found here (PEP 562) for
+    the registry's `tdrl.algos.ga_ddpg.train`, whichever module is imported first."""
+    if name in ("train", "make_eval_env", "export_policy", "load_expert_dataset"):
         from tdrl.algos import ga_ddpg_train
 
         return getattr(ga_ddpg_train, name)
