@@ -8,7 +8,8 @@
 Every record is picked up: a new directory under benchmarks/results/ becomes a new group with
 its own table. A block `<!-- table:group:NAME -->` ... `<!-- /table -->` in a Markdown file is
 replaced by the table of group NAME; `<!-- table:algorithms -->` by the README's algorithm
-table (one headline record per algorithm).
+table (one headline record per algorithm), `<!-- table:sb3 -->` by the speed ratios against
+Stable-Baselines3.
 """
 
 from __future__ import annotations
@@ -56,10 +57,11 @@ ALGORITHMS = [
 
 # the detail page of each group, relative to docs/ (None: no page)
 GROUP_PAGES = {"dqn": "results/dqn.md", "offpolicy": "results/offpolicy.md", "pg": "results/pg.md",
-               "ga_ddpg": "results/ga_ddpg.md", "grasp_env": "grasping.md", "tabular": "tabular.md"}
+               "ga_ddpg": "results/ga_ddpg.md", "grasp_env": "grasping.md", "grasp": "grasping.md",
+               "tabular": "tabular.md"}
 GROUP_TITLES = {"tabular": "Tabular methods", "dqn": "DQN", "offpolicy": "DDPG, TD3, SAC",
                 "pg": "Policy gradients (VPG, PPO)", "grasp_env": "Grasping environment and expert",
-                "ga_ddpg": "GA-DDPG"}
+                "grasp": "Grasping variants (object motion, object sets)", "ga_ddpg": "GA-DDPG"}
 
 
 def decimals(x: float) -> int:
@@ -118,8 +120,11 @@ def group_table(records: list[dict[str, Any]]) -> str:
 
 
 def commands(records: list[dict[str, Any]]) -> list[str]:
+    by_command: dict[str, list[str]] = {}
+    for r in records:
+        by_command.setdefault(r["command"], []).append(r["id"])
     lines = ["", "<details><summary>Commands</summary>", ""]
-    lines += [f"- `{r['id']}`: `{r['command']}`" for r in records]
+    lines += [f"- {', '.join(f'`{i}`' for i in ids)}: `{cmd}`" for cmd, ids in by_command.items()]
     return [*lines, "", "</details>"]
 
 
@@ -139,6 +144,16 @@ def algorithms_table(by_id: dict[str, dict[str, Any]], docs_prefix: str) -> str:
         result = "—" if r is None else f"{r['title']}: **{value(r)}**"
         lines.append(f"| {names} | {what} | {cell(result)} | [{page[:-3]}]({docs_prefix}{page}) |")
     return "\n".join(lines)
+
+
+def sb3_table(records: list[dict[str, Any]]) -> str:
+    """Every speed comparison against Stable-Baselines3 (records whose name has `vs_sb3`)."""
+    rows = [r for r in records if "vs_sb3" in r["id"] and "ratio" in r["metric"]]
+    lines = ["| comparison | tdrl / SB3 | seeds | CPU |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append("| " + " | ".join(cell(c) for c in [r["title"], f"**{value(r)}**", seeds(r), r["cpu"]])
+                     + " |")
+    return "\n".join(lines + commands(rows))
 
 
 def groups(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
@@ -186,6 +201,8 @@ def fill_blocks(text: str, records: list[dict[str, Any]], docs_prefix: str) -> s
         name = m.group("name")
         if name == "algorithms":
             body = algorithms_table(by_id, docs_prefix)
+        elif name == "sb3":
+            body = sb3_table(records)
         elif name == "headline":
             body = headline_table(by_id)
         elif name.startswith("group:"):
