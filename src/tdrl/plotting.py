@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import textwrap
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -13,7 +15,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from tdrl.errors import UserError
-from tdrl.run import read_run_config
 
 ARROWS = "←↓→↑"  # Gymnasium toy-text action order: left, down, right, up
 PREFERRED_METRICS = ("eval/return_mean", "train/episode_return", "dp/bellman_residual")
@@ -32,39 +33,10 @@ def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
 
 
 def plot_learning_curves(run_dirs: list[Path], out: Path, metric: str | None = None) -> Path:
-    """One line per (algo, env) group; several seeds shaded as mean ± std on a common grid."""
-    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
-    chosen = metric
-    for run_dir in run_dirs:
-        algo, cfg = read_run_config(run_dir)
-        data = read_metrics(run_dir)
-        if chosen is None:
-            chosen = next((m for m in PREFERRED_METRICS if m in data), None)
-            if chosen is None:
-                raise UserError(f"'{run_dir}' logged none of {', '.join(PREFERRED_METRICS)}; "
-                                f"pick one with --metric")
-        if chosen not in data:
-            available = ", ".join(k for k in data if k not in ("step", "wall_time"))
-            raise UserError(f"metric '{chosen}' is not in {run_dir}; available: {available}")
-        keep = ~np.isnan(data[chosen])
-        groups[f"{algo} on {cfg.get('env')}"].append((data["step"][keep], data[chosen][keep]))
+    """One line per experiment (runs whose configs agree in every field but the seed), its
+    seeds shaded as mean ± std; see `draw_learning_curves`."""
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    for label, curves in groups.items():
-        if len(curves) == 1:
-            marker = "o" if len(curves[0][0]) < 20 else None  # a lone final eval stays visible
-            ax.plot(*curves[0], label=label, marker=marker)
-            continue
-        grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 200)
-        ys = np.stack([np.interp(grid, x, y) for x, y in curves])
-        mean, std = ys.mean(0), ys.std(0)
-        ax.plot(grid, mean, label=f"{label} ({len(curves)} seeds)")
-        ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
-    ax.set_xlabel("step")
-    ax.set_ylabel(chosen)
-    if chosen and "residual" in chosen:
-        ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    draw_learning_curves(ax, run_dirs, metric)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -73,11 +45,79 @@ def plot_learning_curves(run_dirs: list[Path], out: Path, metric: str | None = N
     return out
 
 
+def draw_learning_curves(ax: Any, run_dirs: list[Path], metric: str | None = None) -> str:
+    """Draw the curves on `ax`; return the metric drawn.
+
+    Runs are grouped by their full resolved config minus the seed, so runs that differ in any
+    other field (env_kwargs included) are never averaged; the legend names the fields that tell
+    groups apart, says when a group's runs repeat a seed, and says where a curve stops because
+    its shortest run does (the mean is only taken over steps every run reached).
+    """
+    from tdrl.experiments.grouping import group_runs
+
+    chosen = metric
+    for group in group_runs(run_dirs):
+        curves = []
+        for run_dir in group.run_dirs:
+            data = read_metrics(run_dir)
+            if chosen is None:
+                chosen = next((m for m in PREFERRED_METRICS if m in data), None)
+                if chosen is None:
+                    raise UserError(f"'{run_dir}' logged none of {', '.join(PREFERRED_METRICS)}; "
+                                    f"pick one with --metric")
+            if chosen not in data:
+                available = ", ".join(k for k in data if k not in ("step", "wall_time"))
+                raise UserError(f"metric '{chosen}' is not in {run_dir}; available: {available}")
+            keep = ~np.isnan(data[chosen])
+            if keep.any():
+                curves.append((data["step"][keep], data[chosen][keep]))
+        if not curves:
+            continue
+        label = group.label()
+        if len(curves) == 1:
+            marker = "o" if len(curves[0][0]) < 20 else None  # a lone final eval stays visible
+            ax.plot(*curves[0], label=f"{label} (seed {group.seeds[0]})", marker=marker)
+            continue
+        start, end = max(c[0][0] for c in curves), min(c[0][-1] for c in curves)
+        grid = np.linspace(start, end, 200)
+        ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+        mean, std = ys.mean(0), ys.std(0)
+        label += f" ({group.seeds_text()}, mean ± std)"
+        if max(c[0][-1] for c in curves) > end:
+            label += f", to step {end:.0f} where its shortest run ends"
+        (line,) = ax.plot(grid, mean, label=label, marker="o" if len(grid) < 2 else None)
+        ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.25)
+    ax.set_xlabel("step")
+    ax.set_ylabel(chosen)
+    if chosen and "residual" in chosen:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return str(chosen)
+
+
+def goal_cells(P: np.ndarray, r: np.ndarray, terminal: np.ndarray) -> np.ndarray:
+    """Terminal states that pay on entry (a goal, not a hole): every (s, a) that can enter one
+    has r(s, a) > 0. Exact for deterministic moves; with slip, a hole is also entered from cells
+    that cannot reach the goal, and those pay nothing."""
+    enters = (P > 0) & ~terminal[:, None, None]  # (S, A, S'): non-terminal s, a can reach s'
+    pays = r[:, :, None] > 0
+    reached = enters.any(axis=(0, 1))
+    return terminal & reached & ~(enters & ~pays).any(axis=(0, 1))
+
+
+def _terminal_label(s: int, goal: np.ndarray | None) -> str:
+    return "goal" if goal is not None and goal[s] else "end"
+
+
 def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
-                           terminal: np.ndarray, out: Path, title: str) -> Path:
-    """V* as a heat map with the greedy action drawn as an arrow in every non-terminal cell."""
+                           terminal: np.ndarray, out: Path, title: str,
+                           goal: np.ndarray | None = None) -> Path:
+    """V* as a heat map with the greedy action drawn as an arrow in every non-terminal cell;
+    terminal cells read "goal" where `goal` marks them (see `goal_cells`), else "end"."""
     v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
-    fig, ax = plt.subplots(figsize=(1 + 0.7 * shape[1], 0.9 + 0.7 * shape[0]))
+    width = max(4.5, 1.6 + 0.7 * shape[1])  # a 4-column grid still has room for its title
+    fig, ax = plt.subplots(figsize=(width, 1.4 + 0.7 * shape[0]))
     # terminal cells in grey: the episode has ended there, there is no value to show
     cmap = plt.get_cmap("viridis").with_extremes(bad="#444444")
     im = ax.imshow(v, cmap=cmap)
@@ -85,7 +125,8 @@ def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[
     for s in range(values.size):
         r, c = divmod(s, shape[1])
         if terminal[s]:
-            ax.text(c, r, "end", ha="center", va="center", color="w", fontsize=8)
+            ax.text(c, r, _terminal_label(s, goal), ha="center", va="center", color="w",
+                    fontsize=8)
             continue
         ux, uy = dx[int(policy[s])]
         ax.annotate("", xy=(c + 0.3 * ux, r + 0.3 * uy), xytext=(c - 0.3 * ux, r - 0.3 * uy),
@@ -93,7 +134,11 @@ def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[
         ax.text(c, r + 0.38, f"{values[s]:.2f}", ha="center", va="center", color="w", fontsize=6)
     ax.set_xticks(range(shape[1]))
     ax.set_yticks(range(shape[0]))
-    ax.set_title(title)
+    ax.set_xlabel("column")
+    ax.set_ylabel("row")
+    # wrapped to the figure's width (≈ 9 characters per inch at the default size) so that a
+    # narrow grid's title is not cut off at the edges
+    ax.set_title("\n".join(textwrap.wrap(title, width=int(7 * width))), fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.03, label="V*(s) = max_a Q*(s, a)")
     fig.tight_layout()
     fig.savefig(out, dpi=120)
@@ -102,12 +147,13 @@ def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[
 
 
 def grid_table(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
-               terminal: np.ndarray) -> str:
+               terminal: np.ndarray, goal: np.ndarray | None = None) -> str:
     """Values and arrows side by side, one grid row per line, for the terminal."""
     lines = []
     for r in range(shape[0]):
         cells = [r * shape[1] + c for c in range(shape[1])]
-        vals = " ".join("  end" if terminal[s] else f"{values[s]:5.3f}"[:5] for s in cells)
+        vals = " ".join(f"{_terminal_label(s, goal):>5s}" if terminal[s] else f"{values[s]:5.3f}"[:5]
+                        for s in cells)
         arrows = " ".join("●" if terminal[s] else ARROWS[int(policy[s])] for s in cells)
         lines.append(f"{vals}   {arrows}")
     return "\n".join(lines)
