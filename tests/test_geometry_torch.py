@@ -39,6 +39,12 @@ def _goals() -> np.ndarray:
     fixed = [_goal((0.004, -0.003, -0.05)), _goal((0.0, 0.0, -0.2)), _goal((0.0, 0.0, 0.02)),
              _goal((0.03, 0.0, -0.04), tilt_deg=30.0), _goal((0.0, 0.0, -0.03), tilt_deg=5.0),
              _goal((0.02, 0.0, -0.03)), _goal((0.0, 0.0, -0.04), tilt_deg=14.0)]
+    # just inside and just outside each edge of the corridor: 1.5 cm off the axis, 10°, from
+    # 3 cm behind the pre-grasp (standoff 8 cm) to 1 cm past the grasp
+    fixed += [_goal(xyz, tilt) for xyz, tilt in (
+        ((0.014, 0.0, -0.05), 0.0), ((0.0, 0.016, -0.05), 0.0), ((0.0, 0.0, -0.05), 9.0),
+        ((0.0, 0.0, -0.05), 11.0), ((0.0, 0.0, -0.105), 0.0), ((0.0, 0.0, -0.115), 0.0),
+        ((0.0, 0.0, 0.005), 0.0), ((0.0, 0.0, 0.015), 0.0))]
     return np.concatenate([np.stack(fixed), _random_poses(40, seed=1)])
 
 
