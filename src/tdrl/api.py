@@ -24,6 +24,7 @@ from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.registry import AlgoSpec, find_preset, get_algo
 from tdrl.run import Run, read_run_config
 from tdrl.utils import set_threads
+from tdrl.video import select_gl_backend
 
 
 @dataclass(frozen=True)
@@ -95,7 +96,7 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
         for note in notes:
             print(note)
         print(f"run dir: {run.dir}")
-    set_threads(cfg.threads)
+    set_threads(getattr(cfg, "threads", 1))  # tabular methods have no torch threads
     try:
         summary = spec.train_fn()(cfg, run)
     except KeyboardInterrupt:
@@ -138,7 +139,10 @@ def find_checkpoint(path: str | Path, checkpoint_file: str | Path | None = None)
 def load(path: str | Path, checkpoint_file: str | Path | None = None,
          device: str = "cpu") -> tuple[AlgoSpec, Any, Policy]:
     """(algorithm, config, deterministic policy) stored in a run dir or checkpoint."""
-    payload = checkpoint.load(find_checkpoint(path, checkpoint_file))
+    return _from_payload(checkpoint.load(find_checkpoint(path, checkpoint_file)), device)
+
+
+def _from_payload(payload: dict[str, Any], device: str) -> tuple[AlgoSpec, Any, Policy]:
     spec = get_algo(payload["algo"])
     cfg = from_dict(spec.config_cls(), payload["config"], source="checkpoint config")
     return spec, cfg, spec.policy_loader()(payload, device=device)
@@ -147,24 +151,32 @@ def load(path: str | Path, checkpoint_file: str | Path | None = None,
 def evaluate(path: str | Path, episodes: int | None = None, *, checkpoint_file: str | Path | None = None,
              seed: int | None = None, video_dir: str | Path | None = None, device: str = "cpu",
              env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run the stored policy for whole episodes; return mean/std return and length."""
-    spec, cfg, policy = load(path, checkpoint_file, device=device)
+    """Run the stored policy for whole episodes; return mean/std return and length, and which
+    checkpoint (file, step) and seed they measure."""
+    ckpt = find_checkpoint(path, checkpoint_file)
+    payload = checkpoint.load(ckpt)
+    spec, cfg, policy = _from_payload(payload, device)
     episodes = episodes if episodes is not None else max(cfg.eval_episodes, 1)
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
     kwargs = {**cfg.env_kwargs, **(env_kwargs or {})}
     render_mode = "rgb_array" if video_dir is not None else None
+    if video_dir is not None:
+        select_gl_backend()  # before MuJoCo makes its renderer: headless EGL / OSMesa if needed
     module = spec.load_module()
     if hasattr(module, "make_eval_env"):  # e.g. Atari: whole games, unclipped rewards
         env = module.make_eval_env(cfg, render_mode=render_mode, **kwargs)
     else:
         env = make_env(cfg.env, render_mode=render_mode, **kwargs)
+    seed = cfg.seed if seed is None else seed
     try:
-        result = evaluate_policy(env, policy, episodes, seed=cfg.seed if seed is None else seed,
+        result = evaluate_policy(env, policy, episodes, seed=seed,
                                  video_dir=Path(video_dir) if video_dir else None)
     except gym.error.DependencyNotInstalled as e:  # e.g. toy-text rendering needs pygame
-        raise UserError(f"rendering {cfg.env} needs a missing package: {e}") from e
-    return {"algo": spec.name, "env": cfg.env, **result}
+        raise UserError(f"rendering {cfg.env} needs a missing package ({e}); run: "
+                        f"pip install 'tdrl[video]'") from e
+    return {"algo": spec.name, "env": cfg.env, "checkpoint": str(ckpt),
+            "step": int(payload["step"]), "seed": seed, **result}
 
 
 def _short(path: Path) -> str:

@@ -26,6 +26,19 @@ def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
     `success_rate` and each episode's success when the final info has ``success``."""
     if video_dir is not None:
         env = _record(env, video_dir)
+    try:
+        return _run_episodes(env, policy, episodes, seed)
+    except Exception as e:
+        from tdrl.video import NO_BACKEND, is_gl_failure
+
+        if video_dir is not None and is_gl_failure(e):  # no OpenGL context for MuJoCo's camera
+            raise UserError(NO_BACKEND) from e
+        raise
+    finally:
+        env.close()
+
+
+def _run_episodes(env: gym.Env, policy: Policy, episodes: int, seed: int) -> dict[str, Any]:
     returns, lengths, successes = [], [], []
     for ep in range(episodes):
         obs, info = env.reset(seed=episode_seed(seed, ep, stream=1))
@@ -39,7 +52,6 @@ def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
         lengths.append(length)
         if "success" in info:
             successes.append(bool(info["success"]))
-    env.close()
     result: dict[str, Any] = {
         "episodes": episodes,
         "return_mean": float(np.mean(returns)) if returns else float("nan"),
@@ -56,6 +68,8 @@ def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
 
 
 def _record(env: gym.Env, video_dir: Path) -> gym.Env:
+    """Every episode as an MP4 in `video_dir` (make the env after `tdrl.video.select_gl_backend`
+    so that MuJoCo renders without a display)."""
     if env.render_mode != "rgb_array":
         raise UserError("video needs an env made with render_mode='rgb_array'")
     try:

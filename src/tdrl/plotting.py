@@ -96,57 +96,6 @@ def draw_learning_curves(ax: Any, run_dirs: list[Path], metric: str | None = Non
     return str(chosen)
 
 
-def draw_learning_curves(ax: Any, run_dirs: list[Path], metric: str | None = None) -> str:
-    """Draw the curves on `ax`; return the metric drawn.
-
-    Runs are grouped by their full resolved config minus the seed, so runs that differ in any
-    other field (env_kwargs included) are never averaged; the legend names the fields that tell
-    groups apart, says when a group's runs repeat a seed, and says where a curve stops because
-    its shortest run does (the mean is only taken over steps every run reached).
-    """
-    from tdrl.experiments.grouping import group_runs
-
-    chosen = metric
-    for group in group_runs(run_dirs):
-        curves = []
-        for run_dir in group.run_dirs:
-            data = read_metrics(run_dir)
-            if chosen is None:
-                chosen = next((m for m in PREFERRED_METRICS if m in data), None)
-                if chosen is None:
-                    raise UserError(f"'{run_dir}' logged none of {', '.join(PREFERRED_METRICS)}; "
-                                    f"pick one with --metric")
-            if chosen not in data:
-                available = ", ".join(k for k in data if k not in ("step", "wall_time"))
-                raise UserError(f"metric '{chosen}' is not in {run_dir}; available: {available}")
-            keep = ~np.isnan(data[chosen])
-            if keep.any():
-                curves.append((data["step"][keep], data[chosen][keep]))
-        if not curves:
-            continue
-        label = group.label()
-        if len(curves) == 1:
-            marker = "o" if len(curves[0][0]) < 20 else None  # a lone final eval stays visible
-            ax.plot(*curves[0], label=f"{label} (seed {group.seeds[0]})", marker=marker)
-            continue
-        start, end = max(c[0][0] for c in curves), min(c[0][-1] for c in curves)
-        grid = np.linspace(start, end, 200)
-        ys = np.stack([np.interp(grid, x, y) for x, y in curves])
-        mean, std = ys.mean(0), ys.std(0)
-        label += f" ({group.seeds_text()}, mean ± std)"
-        if max(c[0][-1] for c in curves) > end:
-            label += f", to step {end:.0f} where its shortest run ends"
-        (line,) = ax.plot(grid, mean, label=label, marker="o" if len(grid) < 2 else None)
-        ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.25)
-    ax.set_xlabel("step")
-    ax.set_ylabel(chosen)
-    if chosen and "residual" in chosen:
-        ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return str(chosen)
-
-
 def goal_cells(P: np.ndarray, r: np.ndarray, terminal: np.ndarray) -> np.ndarray:
     """Terminal states that pay on entry (a goal, not a hole): every (s, a) that can enter one
     has r(s, a) > 0. Exact for deterministic moves; with slip, a hole is also entered from cells

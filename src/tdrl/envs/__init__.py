@@ -17,6 +17,7 @@ hands over names code but cannot supply or call any other code.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import re
@@ -47,6 +48,32 @@ def register_envs() -> None:
                      max_episode_steps=200)
     if GRASP_ID not in gym.registry:
         gym.register(GRASP_ID, entry_point="tdrl.envs.grasp.env:PandaGraspEnv")
+
+
+def import_quietly(module: str) -> None:
+    """Import `module` (if installed) with stdout and stderr silenced: pybullet's C code
+    prints its build time on import, which would land inside tdrl's own output."""
+    if importlib.util.find_spec(module) is None:
+        return
+    import ctypes
+    import os
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in saved:
+            os.dup2(devnull, fd)
+        with contextlib.suppress(ImportError):
+            importlib.import_module(module)
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None).fflush(None)  # what C's stdio still buffers goes to /dev/null too
+    finally:
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(devnull)
 
 
 def tdrl_env_ids() -> list[str]:

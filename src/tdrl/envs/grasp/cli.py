@@ -40,10 +40,23 @@ def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
                         "and executes that plan (open loop)")
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """`--help` shows each flag's default, except where there is none to show (None, flags)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        # identity, not ==: a default of 0 (--seed) is a value to show, False is a flag's
+        if action.default is None or action.default is False or action.required or \
+                action.default == argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tdrl grasp", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="tdrl grasp", description=__doc__.splitlines()[0],
+                                     formatter_class=_DefaultsFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    expert = sub.add_parser("expert", help="roll out the privileged expert and report success")
+    expert = sub.add_parser("expert", help="roll out the privileged expert and report success",
+                            formatter_class=_DefaultsFormatter)
     expert.add_argument("--episodes", type=int, default=100, help="episodes to run (≥ 1)")
     # Not `choices=`: argparse's own error is a usage dump; ours names the fix in one line.
     expert.add_argument("--split", default="test", help=f"object set: {' | '.join(SPLITS)}")
@@ -56,7 +69,8 @@ def _parser() -> argparse.ArgumentParser:
                              "top-down grasps, as the GA-DDPG preset)")
     expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _scenario_arguments(expert)
-    collect = sub.add_parser("collect", help="write expert demonstrations to a .npz dataset")
+    collect = sub.add_parser("collect", help="write expert demonstrations to a .npz dataset",
+                             formatter_class=_DefaultsFormatter)
     collect.add_argument("--episodes", type=int, default=100, help="episodes to run (≥ 1)")
     collect.add_argument("--out", type=Path, required=True, help="the .npz file to write")
     collect.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
@@ -68,7 +82,8 @@ def _parser() -> argparse.ArgumentParser:
                          help="observe the gripper's control points too")
     collect.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _scenario_arguments(collect)
-    bench = sub.add_parser("bench", help="time env steps and resets under random actions")
+    bench = sub.add_parser("bench", help="time env steps and resets under random actions",
+                           formatter_class=_DefaultsFormatter)
     bench.add_argument("--episodes", type=int, default=20, help="episodes to run (≥ 1)")
     bench.add_argument("--split", default="train", help=f"object set: {' | '.join(SPLITS)}")
     bench.add_argument("--num-points", type=int, default=1024, help="points per observation")

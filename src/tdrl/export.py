@@ -1,0 +1,246 @@
+"""Ship a trained policy: ONNX or TorchScript files that map raw env observations to env actions.
+
+    tdrl export RUN --format onnx --out policy.onnx
+    tdrl export RUN --format torchscript --out policy.pt
+
+The exported graph is the deterministic policy `tdrl eval` runs — greedy argmax (DQN), μ_θ(s)
+(DDPG, TD3), tanh(μ_θ(s)) (SAC), argmax / mean (VPG, PPO) — with the observation normaliser and
+the action rescaling baked in: input `obs` (batch, *obs_shape), output `action` (batch,) for
+Discrete or (batch, |A|) for Box actions, the batch axis dynamic. For Atari, `obs` is the stack of
+preprocessed frames tdrl's wrappers produce (uint8, (batch, 4, 84, 84)), not the raw screen.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from tdrl import checkpoint
+from tdrl.errors import UserError
+
+Format = Literal["onnx", "torchscript"]
+FORMATS: tuple[Format, ...] = ("onnx", "torchscript")
+
+
+# ---- the algorithms' networks: every import of algorithm internals lives in this block ----
+# The training core moves between modules; re-point a name here and nothing else changes.
+
+
+def _actor_critic_parts() -> Any:
+    """(learner_state, deterministic_actor, SquashedGaussianActor) of DDPG / TD3 / SAC."""
+    from tdrl.algos.sac import SquashedGaussianActor
+    from tdrl.loops.actor_critic import learner_state
+    from tdrl.nets import deterministic_actor
+
+    return learner_state, deterministic_actor, SquashedGaussianActor
+
+
+def _dqn_parts() -> Any:
+    """(Config, build_q_network) of DQN."""
+    from tdrl.algos.dqn import Config, build_q_network
+
+    return Config, build_q_network
+
+
+def _onpolicy_parts() -> Any:
+    """(SpaceInfo, make_policy, rms_from_state) of VPG / PPO."""
+    from tdrl.onpolicy import SpaceInfo, make_policy, rms_from_state
+
+    return SpaceInfo, make_policy, rms_from_state
+
+
+# ---- pre- and post-processing as modules, so they are part of the graph ------------------
+
+
+class RescaleAction(nn.Module):
+    """a ∈ [-1, 1]^|A| → a_Low + (a + 1)/2 (a_High − a_Low), the env's bounds."""
+
+    def __init__(self, low: Any, high: Any):
+        super().__init__()
+        self.register_buffer("low", torch.as_tensor(np.asarray(low, np.float32)))
+        self.register_buffer("high", torch.as_tensor(np.asarray(high, np.float32)))
+
+    def forward(self, act: torch.Tensor) -> torch.Tensor:
+        return self.low + 0.5 * (act + 1.0) * (self.high - self.low)
+
+
+class NormalizeObs(nn.Module):
+    """(s − mean) / sqrt(var + 1e-8), clipped to ±clip: the frozen running normaliser."""
+
+    def __init__(self, mean: Any, var: Any, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("mean", torch.as_tensor(np.asarray(mean, np.float32)))
+        # the square root in float64, as the NumPy normaliser computes it
+        std = np.sqrt(np.asarray(var, np.float64) + 1e-8).astype(np.float32)
+        self.register_buffer("std", torch.as_tensor(std))
+        self.clip = float(clip)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return ((obs - self.mean) / self.std).clamp(-self.clip, self.clip)
+
+
+class _Call(nn.Module):
+    """`fn(obs)` of a module's method (SAC's mean_action, a policy's mode) as a forward."""
+
+    def __init__(self, module: nn.Module, method: str):
+        super().__init__()
+        self.module, self.method = module, method
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return getattr(self.module, self.method)(obs)
+
+
+class ExportedPolicy(nn.Module):
+    """obs batch → env action batch: flatten, normalise, network, then argmax / rescale / clip."""
+
+    def __init__(self, net: nn.Module, *, flatten: bool = True, normalize: nn.Module | None = None,
+                 rescale: RescaleAction | None = None, argmax: bool = False,
+                 clip: tuple[Any, Any] | None = None):
+        super().__init__()
+        self.net, self.flatten, self.argmax = net, flatten, argmax
+        self.normalize = normalize if normalize is not None else nn.Identity()
+        self.rescale = rescale if rescale is not None else nn.Identity()
+        self.clip = clip is not None
+        if clip is not None:
+            self.register_buffer("low", torch.as_tensor(np.asarray(clip[0], np.float32)))
+            self.register_buffer("high", torch.as_tensor(np.asarray(clip[1], np.float32)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.flatten(1).float() if self.flatten else obs
+        out = self.net(self.normalize(x))
+        if self.argmax:
+            return out.argmax(-1)
+        out = self.rescale(out)
+        return torch.minimum(torch.maximum(out, self.low), self.high) if self.clip else out
+
+
+# ---- one builder per algorithm --------------------------------------------------------------
+
+
+def _actor_critic(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+    learner_state, deterministic_actor, squashed_gaussian_actor = _actor_critic_parts()
+    cfg = payload["config"]
+    state, spaces = learner_state(payload)
+    hidden = tuple(cfg["actor_hidden"])
+    if payload["algo"] == "sac":
+        actor = squashed_gaussian_actor(spaces.obs_dim, spaces.act_dim, hidden)
+        actor.load_state_dict(state["actor"])
+        net: nn.Module = _Call(actor, "mean_action")  # tanh(μ_θ(s))
+    else:
+        net = deterministic_actor(spaces.obs_dim, spaces.act_dim, hidden)
+        net.load_state_dict(state["actor"])
+    shape = tuple(getattr(spaces, "obs_shape", (spaces.obs_dim,)))
+    model = ExportedPolicy(net, rescale=RescaleAction(spaces.act_low, spaces.act_high))
+    return model, torch.zeros((2, *shape), dtype=torch.float32)
+
+
+def _dqn(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+    from tdrl.config import from_dict
+
+    config_cls, build_q_network = _dqn_parts()
+    cfg = from_dict(config_cls, payload["config"], source="checkpoint config")
+    state = payload["state"]
+    shape = tuple(int(d) for d in state["obs_shape"])
+    q_net = build_q_network(cfg, shape, int(state["n_actions"]))
+    q_net.load_state_dict(state["q_net"])
+    # image stacks are uint8 frames (the network scales them by 1/255 itself)
+    dtype = torch.uint8 if len(shape) == 3 else torch.float32
+    model = ExportedPolicy(q_net, flatten=False, argmax=True)  # a = argmax_a Q_φ(s, a)
+    return model, torch.zeros((2, *shape), dtype=dtype)
+
+
+def _onpolicy(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+    space_info, make_policy, rms_from_state = _onpolicy_parts()
+    cfg, s = payload["config"], payload["state"]
+    info = space_info(**s["space"])
+    policy = make_policy(info, tuple(cfg["hidden"]), cfg["activation"], cfg["log_std_init"],
+                         ortho_init=False)
+    policy.load_state_dict(s["policy"])
+    rms = rms_from_state(s["collector"]["obs_rms"])
+    normalize = NormalizeObs(rms.mean, rms.var) if rms is not None else None
+    model = ExportedPolicy(_Call(policy, "mode"), normalize=normalize,
+                           clip=None if info.discrete else (info.low, info.high))
+    return model, torch.zeros((2, info.obs_dim), dtype=torch.float32)
+
+
+BUILDERS: dict[str, Callable[[dict[str, Any]], tuple[nn.Module, torch.Tensor]]] = {
+    "dqn": _dqn, "ddpg": _actor_critic, "td3": _actor_critic, "sac": _actor_critic,
+    "vpg": _onpolicy, "ppo": _onpolicy,
+}
+NOT_EXPORTABLE = {
+    "ga_ddpg": "its actor reads a point cloud and a goal (a dict of arrays), not one observation "
+               "tensor; run it with `tdrl eval` or tdrl.load",
+    "q_iteration": "it is a Q-table, not a network: the greedy action is q_table.npy's argmax",
+    "q_learning": "it is a Q-table, not a network: the greedy action is q_table.npy's argmax",
+}
+
+
+@contextlib.contextmanager
+def _float32_products() -> Iterator[None]:
+    """Products in full float32 while tracing, whatever precision a training run left set."""
+    matmul = torch.backends.mkldnn.matmul
+    saved = matmul.fp32_precision
+    matmul.fp32_precision = "ieee"
+    try:
+        yield
+    finally:
+        matmul.fp32_precision = saved
+
+
+def policy_module(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+    """(module: obs batch → env action batch, example obs batch) for a checkpoint payload."""
+    algo = payload["algo"]
+    if algo in NOT_EXPORTABLE:
+        raise UserError(f"{algo} cannot be exported: {NOT_EXPORTABLE[algo]}")
+    if algo not in BUILDERS:
+        raise UserError(f"no exporter for algorithm '{algo}'; exportable: {', '.join(BUILDERS)}")
+    model, example = BUILDERS[algo](payload)
+    return model.eval().requires_grad_(False), example
+
+
+def export_policy(path: str | Path, out: str | Path, fmt: Format = "onnx",
+                  checkpoint_file: str | Path | None = None) -> Path:
+    """Write the deterministic policy of a run dir (latest checkpoint) or checkpoint file."""
+    from tdrl.api import find_checkpoint
+
+    if fmt not in FORMATS:
+        raise UserError(f"unknown export format '{fmt}'; choose one of: {', '.join(FORMATS)}")
+    model, example = policy_module(checkpoint.load(find_checkpoint(path, checkpoint_file)))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with _float32_products(), torch.no_grad():
+        if fmt == "torchscript":
+            _torchscript(model, example, out)
+        else:
+            _onnx(model, example, out)
+    return out
+
+
+def _torchscript(model: nn.Module, example: torch.Tensor, out: Path) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.jit's deprecation notice is not the user's to fix
+        traced = torch.jit.trace(model, (example,), check_trace=False)
+    traced.save(str(out))
+
+
+def _onnx(model: nn.Module, example: torch.Tensor, out: Path) -> None:
+    for name in ("onnx", "onnxscript"):  # the torch.export-based exporter writes through both
+        try:
+            __import__(name)
+        except ModuleNotFoundError as e:
+            raise UserError(f"ONNX export needs the export extra (missing '{e.name}'); run: "
+                            f"pip install 'tdrl[export]'") from e
+    batch = torch.export.Dim("batch", min=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        program = torch.onnx.export(model, (example,), input_names=["obs"],
+                                    output_names=["action"], dynamic_shapes={"obs": {0: batch}},
+                                    dynamo=True, verbose=False, report=False)
+    program.save(str(out))
