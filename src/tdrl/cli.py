@@ -21,6 +21,8 @@ EXAMPLES = """examples:
   tdrl train --resume runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000
   tdrl eval runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000 --episodes 20 --json
   tdrl plot runs/q_learning-* --out curves.png
+  tdrl export runs/dqn-CartPole-v1-s0-20261214-120000 --format onnx --out policy.onnx
+  tdrl train q_iteration --env tdrl/GridWorld-v0 --env-kwargs 'goal=[2,5],slip=0.1'
   tdrl sweep q_learning --env tdrl/GridWorld-v0 --seeds 0-4 --grid lr=0.1,0.5 --out sweeps/ql
   tdrl report sweeps/ql
   tdrl list
@@ -119,7 +121,8 @@ def cmd_eval(argv: list[str]) -> int:
     p.add_argument("--seed", type=int, help="seed of the evaluation episodes")
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda")
     p.add_argument("--env-kwargs", type=cli_converter("env_kwargs", dict), default={},
-                   metavar="K=V,...", help="extra gymnasium.make kwargs, e.g. split=test")
+                   metavar="K=V,...", help="extra gymnasium.make kwargs; values are YAML/JSON, "
+                   "e.g. split=test or goal=[3,6]")
     p.add_argument("--split", help="object split for grasping envs (train | test | shapes); "
                    "the same as --env-kwargs split=...")
     p.add_argument("--objects", metavar="PATH", help="grasping envs: the user's objects (a folder "
@@ -138,7 +141,8 @@ def cmd_eval(argv: list[str]) -> int:
         return 0
     line = (f"{result['algo']} on {result['env']}: return {result['return_mean']:.3f} ± "
             f"{result['return_std']:.3f}, length {result['length_mean']:.1f} "
-            f"over {result['episodes']} episodes")
+            f"over {result['episodes']} episodes (checkpoint step {result['step']}, "
+            f"seed {result['seed']})")
     if "success_rate" in result:
         line += f", success {100 * result['success_rate']:.1f}% ± {100 * result['success_stderr']:.1f}"
     print(line)
@@ -164,10 +168,11 @@ def cmd_plot(argv: list[str]) -> int:
 
 
 def cmd_list(argv: list[str]) -> int:
-    from tdrl.envs import tdrl_env_ids
+    from tdrl.envs import import_quietly, tdrl_env_ids
     from tdrl.registry import ALGOS, list_presets
 
     Parser(prog="tdrl list", description="Algorithms, presets and tdrl's envs.").parse_args(argv)
+    import_quietly("pybullet")  # its C code prints a build banner into stdout on import
     print("algorithms:")
     for spec in ALGOS.values():
         mark = "" if spec.available() else "  (not available in this build)"
@@ -215,14 +220,29 @@ def cmd_report(argv: list[str]) -> int:
     return report_main(argv)
 
 
+def cmd_export(argv: list[str]) -> int:
+    from tdrl.export import FORMATS, export_policy
+
+    p = Parser(prog="tdrl export", description="Write a run's deterministic policy as one file "
+               "mapping a batch of env observations (input 'obs') to env actions (output "
+               "'action'), observation normalisation and action rescaling included.")
+    p.add_argument("path", type=Path, help="run dir (its latest checkpoint) or checkpoint file")
+    p.add_argument("--format", default="onnx", help=f"{' | '.join(FORMATS)} (default: onnx)")
+    p.add_argument("--out", type=Path, required=True, help="file to write, e.g. policy.onnx")
+    p.add_argument("--checkpoint", type=Path, help="a specific checkpoint file of the run")
+    ns = p.parse_args(argv)
+    print(f"wrote {export_policy(ns.path, ns.out, ns.format, checkpoint_file=ns.checkpoint)}")
+    return 0
+
+
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "plot": cmd_plot, "list": cmd_list,
-            "grasp": cmd_grasp, "sweep": cmd_sweep, "report": cmd_report}
+            "export": cmd_export, "grasp": cmd_grasp, "sweep": cmd_sweep, "report": cmd_report}
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: tdrl {train,eval,plot,list,grasp,sweep,report} ...\n\n" + EXAMPLES)
+        print("usage: tdrl {train,eval,plot,list,export,grasp,sweep,report} ...\n\n" + EXAMPLES)
         return 0
     if argv[0] == "--version":
         from tdrl import __version__
