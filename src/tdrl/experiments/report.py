@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,16 @@ from tdrl.experiments.grouping import group_runs
 from tdrl.experiments.sweep import SWEEP_FILE, TRIAL_FILE, _read_json, load_spec
 
 CURVE_POINTS = 100  # grid of the learning-curve figure
+
+
+def _bootstrap(scores: dict[str, Any], func: Any, reps: int, seed: int) -> tuple[dict, dict]:
+    """rliable's stratified bootstrap, seeded so a report is reproducible."""
+    from rliable import library as rly
+
+    with warnings.catch_warnings():  # arch warns that RandomState is deprecated; it still works
+        warnings.simplefilter("ignore", FutureWarning)
+        return rly.get_interval_estimates(scores, func, reps=reps,
+                                          random_state=np.random.RandomState(seed))
 
 
 @dataclass
@@ -101,25 +112,21 @@ def choose_metric(configs: list[ConfigRuns], metric: str | None) -> str:
 
 def _iqm_ci(scores: np.ndarray, reps: int, seed: int) -> tuple[float, list[float]]:
     """IQM of `scores` (runs,) and its 95% stratified bootstrap CI (one task: strata = runs)."""
-    from rliable import library as rly
     from rliable import metrics
 
-    point, interval = rly.get_interval_estimates(
-        {"x": scores[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-        random_state=np.random.RandomState(seed))
+    point, interval = _bootstrap({"x": scores[:, None]},
+                                 lambda x: np.array([metrics.aggregate_iqm(x)]), reps, seed)
     return float(point["x"][0]), [float(interval["x"][0, 0]), float(interval["x"][1, 0])]
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int,
                                seed: int) -> tuple[float, list[float]]:
     """P(X > Y) over runs (Mann–Whitney U / (n_x n_y)) and its 95% bootstrap CI."""
-    from rliable import library as rly
     from rliable import metrics
 
-    point, interval = rly.get_interval_estimates(
-        {"p": [x[:, None], y[:, None]]},
-        lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), reps=reps,
-        random_state=np.random.RandomState(seed))
+    point, interval = _bootstrap({"p": [x[:, None], y[:, None]]},
+                                 lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+                                 reps, seed)
     return float(point["p"][0]), [float(interval["p"][0, 0]), float(interval["p"][1, 0])]
 
 
@@ -165,7 +172,6 @@ def plot_report(configs: list[ConfigRuns], metric: str, out: Path, reps: int = 5
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import scipy.stats
-    from rliable import library as rly
 
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for c in configs:
@@ -182,9 +188,8 @@ def plot_report(configs: list[ConfigRuns], metric: str, out: Path, reps: int = 5
         longest = max(x[-1] for x, _ in curves)
         grid = np.linspace(start, end, CURVE_POINTS)
         ys = np.stack([np.interp(grid, x, y) for x, y in curves])  # (runs, points)
-        point, interval = rly.get_interval_estimates(
-            {"c": ys[:, None, :]}, lambda s: scipy.stats.trim_mean(s[:, 0, :], 0.25, axis=0),
-            reps=reps, random_state=np.random.RandomState(seed))
+        point, interval = _bootstrap(
+            {"c": ys[:, None, :]}, lambda s: scipy.stats.trim_mean(s[:, 0, :], 0.25, axis=0), reps, seed)
         label = f"{c.label} (IQM of {len(curves)} seeds, 95% CI)"
         if longest > end:  # say so instead of silently dropping the tail of the longer runs
             label += f", to step {end:.0f} where the shortest run ends"
