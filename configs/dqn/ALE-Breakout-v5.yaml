@@ -4,7 +4,7 @@
 # Huber, max_grad_norm 10. Pipeline as Mnih et al. 2015 / the zoo's AtariWrapper (no-op starts
 # 30, frame skip 4 with max-pool, 84×84 grey, 4 frames, episodic life, reward clipping), and
 # repeat_action_probability 0 as in NoFrameskip-v4. Network: the exact 2013 DQN (Mnih et al.
-# 2013) as the issue asks; --network nature2015 gives the zoo's/Nature's CNN.
+# 2013), the lecture's network; --network nature2015 gives the zoo's/Nature's CNN.
 env: ALE/Breakout-v5
 total_steps: 10_000_000
 network: dqn2013
