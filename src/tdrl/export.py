@@ -43,10 +43,11 @@ def _actor_critic_parts() -> Any:
 
 
 def _dqn_parts() -> Any:
-    """(Config, build_q_network) of DQN."""
+    """(Config, build_q_network, Spaces) of DQN."""
     from tdrl.algos.dqn import Config, build_q_network
+    from tdrl.envs.spaces import Spaces
 
-    return Config, build_q_network
+    return Config, build_q_network, Spaces
 
 
 def _onpolicy_parts() -> Any:
@@ -144,16 +145,16 @@ def _actor_critic(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
 def _dqn(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
     from tdrl.config import from_dict
 
-    config_cls, build_q_network = _dqn_parts()
+    config_cls, build_q_network, spaces_cls = _dqn_parts()
     cfg = from_dict(config_cls, payload["config"], source="checkpoint config")
-    state = payload["state"]
-    shape = tuple(int(d) for d in state["obs_shape"])
-    q_net = build_q_network(cfg, shape, int(state["n_actions"]))
+    state = payload["state"].get("agent", payload["state"])  # step_*.pt or best.pt
+    spaces = spaces_cls.from_state(state["spaces"])
+    q_net = build_q_network(cfg, spaces.obs_shape, spaces.act_dim)
     q_net.load_state_dict(state["q_net"])
-    # image stacks are uint8 frames (the network scales them by 1/255 itself)
-    dtype = torch.uint8 if len(shape) == 3 else torch.float32
+    # Atari stacks are uint8 frames (the network scales them by 1/255 itself)
+    dtype = getattr(torch, spaces.obs_dtype)
     model = ExportedPolicy(q_net, flatten=False, argmax=True)  # a = argmax_a Q_φ(s, a)
-    return model, torch.zeros((2, *shape), dtype=dtype)
+    return model, torch.zeros((2, *spaces.obs_shape), dtype=dtype)
 
 
 def _onpolicy(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
