@@ -99,6 +99,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--episodes", type=int, default=None)
+    parser.add_argument("--record", action="store_true",
+                        help="write the result to benchmarks/results/dqn/<task>_speed_vs_sb3.json")
     parser.add_argument("--sb3-flush-denormal", action="store_true",
                         help="also give SB3 tdrl's torch.set_flush_denormal(True) (extra runs)")
     args = parser.parse_args()
@@ -136,6 +138,23 @@ def main() -> None:
     ratio = np.mean([a["sps"] / b["sps"] for _, a, b in rows])
     cpu_ratio = np.mean([a["cpu_sps"] / b["cpu_sps"] for _, a, b in rows])
     print(f"mean speed ratio tdrl/SB3: {ratio:.2f}× wall clock, {cpu_ratio:.2f}× per CPU second")
+    if args.record:
+        from records import command_line, write_record  # benchmarks/ is on sys.path as the script's dir
+
+        per_seed = [a["sps"] / b["sps"] for _, a, b in rows]
+        se = float(np.std(per_seed, ddof=1) / np.sqrt(len(per_seed))) if len(per_seed) > 1 else None
+        title = (f"DQN vs SB3 DQN, {env}, Nature network, {steps // 1000}k steps" if atari
+                 else f"DQN vs SB3 DQN, {env}, {steps // 1000}k steps, zoo hyper-parameters")
+        print("wrote", write_record(
+            "dqn", f"{args.task}_speed_vs_sb3", title=title,
+            metric="speed ratio tdrl / SB3 (env steps/s, wall)", value=round(float(ratio), 2),
+            se=None if se is None else round(se, 2), seeds=list(args.seeds), n_episodes=episodes,
+            command=command_line(), extra={
+                "ratio_per_seed": [round(x, 2) for x in per_seed], "cpu_ratio": round(float(cpu_ratio), 2),
+                "tdrl_sps": [round(a["sps"]) for _, a, _ in rows],
+                "sb3_sps": [round(b["sps"]) for _, _, b in rows],
+                "tdrl_eval_return": [a["return"] for _, a, _ in rows],
+                "sb3_eval_return": [b["return"] for _, _, b in rows]}))
     if extra:
         ratio = np.mean([a["sps"] / b["sps"] for _, a, b in extra])
         print(f"mean speed ratio tdrl/(SB3 with flush-denormal): {ratio:.2f}× "

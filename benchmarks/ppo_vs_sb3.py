@@ -97,6 +97,8 @@ def main() -> None:
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--out", type=Path, default=Path("benchmarks/ppo_vs_sb3.json"))
+    p.add_argument("--record", action="store_true",
+                   help="also write benchmarks/results/pg/ppo_speed_vs_sb3_<env>.json per env")
     ns = p.parse_args()
     torch.set_num_threads(1)
     # one-time imports are no library's steps/s: the first torch.optim.Adam imports
@@ -125,6 +127,18 @@ def main() -> None:
         print(f"| {env_id} | {steps} | {ts:.0f} | {ss:.0f} | {ts / ss:.2f}× | {cpu_ratio:.2f}× | "
               f"{np.mean([r['eval_return'] for r in t]):.1f} | "
               f"{np.mean([r['eval_return'] for r in s]):.1f} |")
+        if ns.record:
+            from records import command_line, write_record  # benchmarks/ is the script's dir
+
+            print("wrote", write_record(
+                "pg", f"ppo_speed_vs_sb3_{env_id.split('-')[0].lower()}",
+                title=f"PPO vs SB3 PPO, {env_id}, preset hyper-parameters",
+                metric="speed ratio tdrl / SB3 (env steps/s, wall)", value=round(float(ts / ss), 2),
+                seeds=list(ns.seeds), n_episodes=ns.episodes, command=command_line(),
+                extra={"tdrl_sps": round(float(ts)), "sb3_sps": round(float(ss)),
+                       "cpu_ratio": round(float(cpu_ratio), 2), "steps": steps,
+                       "tdrl_eval_return": float(np.mean([r["eval_return"] for r in t])),
+                       "sb3_eval_return": float(np.mean([r["eval_return"] for r in s]))}))
 
 
 if __name__ == "__main__":

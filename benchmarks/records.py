@@ -18,6 +18,7 @@ import os
 import platform
 import re
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,17 @@ def git_commit() -> str | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     return out.stdout.strip() or None
+
+
+def command_line(drop: tuple[str, ...] = ("--record",)) -> str:
+    """This script's command line as a user would type it, without the flags in `drop`."""
+    script = Path(sys.argv[0]).resolve()
+    try:
+        script_text = str(script.relative_to(RESULTS_DIR.parent.parent))
+    except ValueError:
+        script_text = sys.argv[0]
+    args = [a for a in sys.argv[1:] if a not in drop]
+    return " ".join(["OMP_NUM_THREADS=1 .venv/bin/python", script_text, *args])
 
 
 def write_record(group: str, name: str, *, title: str, metric: str, value: float, command: str,

@@ -61,3 +61,10 @@ def test_table_blocks_are_filled():
     text = "a\n<!-- table:group:dqn -->\nold\n<!-- /table -->\nb\n"
     out = tables.fill_blocks(text, recs, "")
     assert "old" not in out and "DQN vs SB3 DQN" in out and out.startswith("a\n") and out.endswith("b\n")
+
+
+def test_command_line_is_the_script_without_record(monkeypatch):
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "benchmarks" / "dqn_vs_sb3.py"), "--task", "pong",
+                                      "--record", "--seeds", "0"])
+    assert records.command_line() == ("OMP_NUM_THREADS=1 .venv/bin/python benchmarks/dqn_vs_sb3.py "
+                                      "--task pong --seeds 0")
