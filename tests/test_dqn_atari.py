@@ -8,9 +8,10 @@ import pytest
 pytest.importorskip("ale_py")
 pytest.importorskip("cv2")
 
-from tdrl.algos.dqn import Config, game_scores, make_eval_env, make_train_envs
+from tdrl.algos.dqn import Config, make_eval_env, make_train_envs
 from tdrl.atari import EpisodicLife, make_atari_env
 from tdrl.cli import main
+from tdrl.loops.offpolicy import game_scores
 
 
 def test_training_pipeline_shapes_clipping_and_episodic_life():

@@ -77,11 +77,38 @@ def test_same_seed_same_network_and_resume_continues(tmp_path):
     a, b = _train(tmp_path, "a", **kw), _train(tmp_path, "b", **kw)
     pa = torch.load(sorted((a.run_dir / "checkpoints").glob("*.pt"))[-1], weights_only=True)
     pb = torch.load(sorted((b.run_dir / "checkpoints").glob("*.pt"))[-1], weights_only=True)
-    for k, v in pa["state"]["q_net"].items():
-        torch.testing.assert_close(v, pb["state"]["q_net"][k], rtol=0, atol=0)
+    for k, v in pa["state"]["agent"]["q_net"].items():
+        torch.testing.assert_close(v, pb["state"]["agent"]["q_net"][k], rtol=0, atol=0)
     resumed = tdrl.train(resume=a.run_dir, progress=False, verbose=False, total_steps=1_500)
     assert resumed.summary["steps"] == 1_500
     assert resumed.summary["updates"] == 1_500 - FAST["learning_starts"]
+
+
+
+def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path):
+    """A run killed after its first periodic checkpoint (taken at an episode end) and resumed
+    ends bit for bit where the uninterrupted run ends: networks, optimiser and replay."""
+    import shutil
+
+    kw = dict(total_steps=1_500, checkpoint_every=500, eval_episodes=0)
+    full = _train(tmp_path, "full", **kw)
+    crashed = tmp_path / "crashed"
+    shutil.copytree(full.run_dir, crashed)
+    ckpts = sorted((crashed / "checkpoints").glob("step_*.pt"))
+    assert len(ckpts) >= 2
+    for path in ckpts[1:]:  # as if the process died before writing these
+        path.unlink()
+    resumed = tdrl.train(resume=crashed, progress=False, verbose=False)
+    pf = torch.load(sorted((full.run_dir / "checkpoints").glob("step_*.pt"))[-1],
+                    weights_only=True)
+    pr = torch.load(sorted((resumed.run_dir / "checkpoints").glob("step_*.pt"))[-1],
+                    weights_only=True)
+    assert pf["step"] == pr["step"] == 1_500
+    for key in ("q_net", "target_net"):
+        for k, v in pf["state"]["agent"][key].items():
+            assert torch.equal(v, pr["state"]["agent"][key][k]), (key, k)
+    assert torch.equal(pf["state"]["agent"]["memory"]["base"]["obs"],
+                       pr["state"]["agent"]["memory"]["base"]["obs"])
 
 
 @pytest.mark.slow
@@ -102,8 +129,9 @@ def test_resume_without_saved_buffer_refills_before_updating(tmp_path):
     run = _train(tmp_path, "nobuf", total_steps=600, save_buffer=False, eval_episodes=0)
     assert run.summary["updates"] == 300
     resumed = tdrl.train(resume=run.run_dir, progress=False, verbose=False, total_steps=1_000)
-    # steps 601..900 refill D (learning_starts = 300), then 100 updates
-    assert resumed.summary["updates"] == 300 + 100
+    # steps 601..900 refill D (learning_starts = 300); updates resume once D holds that many
+    # again (step 900), then one per step to 1,000
+    assert resumed.summary["updates"] == 300 + 101
 
 
 def test_best_evaluation_is_kept_as_best_pt(tmp_path):

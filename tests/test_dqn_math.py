@@ -7,9 +7,8 @@ import pytest
 import torch
 
 from tdrl.algos.dqn import Config, build_q_network, dqn_loss, td_target, update
-from tdrl.replay import Batch
 from tdrl.nets import count_parameters
-from tdrl.replay import Sample, UniformSampler, VectorReplay
+from tdrl.replay import Batch, Sample, UniformSampler, VectorReplay
 
 
 def test_td_target_three_transitions_terminal_and_truncated():
@@ -159,7 +158,8 @@ def test_round_with_shared_targets_equals_one_update_at_a_time(double):
 @pytest.mark.parametrize("kind", ["huber", "mse"])
 @pytest.mark.parametrize("weighted", [False, True])
 def test_hand_written_backprop_equals_autograd(kind, weighted):
-    from tdrl.algos.dqn import mlp_loss_and_grads
+    from tdrl.algos.dqn import dqn_loss
+    from tdrl.fast import mlp_loss_and_grads
 
     torch.manual_seed(0)
     net = build_q_network(Config(hidden_sizes=(16, 8)), (3,), 4)
@@ -169,7 +169,7 @@ def test_hand_written_backprop_equals_autograd(kind, weighted):
     q_sa = net(obs).gather(1, act).squeeze(1)
     loss = dqn_loss(q_sa, y, w, kind)
     expected = torch.autograd.grad(loss, list(net.parameters()))
-    loss_h, q_sa_h, grads = mlp_loss_and_grads(net.relu_mlp, obs, act, y, w, kind)
+    loss_h, q_sa_h, grads = mlp_loss_and_grads(net.relu_mlp, obs, act, y, w, kind, dqn_loss)
     torch.testing.assert_close(loss_h, loss.detach())
     torch.testing.assert_close(q_sa_h, q_sa.detach())
     assert [g.shape for g in grads] == [g.shape for g in expected]
@@ -184,11 +184,13 @@ def test_only_plain_relu_mlps_take_the_hand_written_path():
 
 
 def test_numpy_acting_policy_equals_torch_and_follows_updates():
-    from tdrl.algos.dqn import acting_policy, greedy_actions
+    from tdrl.algos.dqn import greedy_actions
+    from tdrl.fast import numpy_greedy
 
     torch.manual_seed(0)
     net = build_q_network(Config(hidden_sizes=(32, 32)), (4,), 3)
-    act = acting_policy(net, torch.device("cpu"))
+    act = numpy_greedy(net.relu_mlp, torch.device("cpu"))
+    assert act is not None
     obs = np.random.default_rng(0).normal(size=(200, 4)).astype(np.float32)
     np.testing.assert_array_equal(act(obs), greedy_actions(net, obs, torch.device("cpu")))
     with torch.no_grad():  # an in-place update of φ (as the optimiser does) is seen at once

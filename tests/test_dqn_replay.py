@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from tdrl.algos.dqn import collect
+from tdrl.envs.vector import real_next_obs
 from tdrl.replay import FrameReplay, PrioritizedSampler, SumTree, UniformSampler, VectorReplay
 
 
@@ -29,6 +29,19 @@ class FlashEnv(gym.Env):
         self.t += 1
         terminated = bool(self.np_random.random() < 0.1)
         return self._frame(), float(action), terminated, False, {}
+
+
+def collect(envs, memory, sampler, obs, act):  # type: ignore[no-untyped-def]
+    """One env step stored as the off-policy loop stores it (SAME_STEP autoreset: the true s'
+    from final_obs, the env's returned obs as the next episode's first)."""
+    next_obs, rew, terminated, truncated, infos = envs.step(act)
+    real_next = real_next_obs(next_obs, infos)
+    if isinstance(memory, FrameReplay):
+        slots, is_tr = memory.add(act, rew, real_next, terminated, truncated, next_obs)
+    else:
+        slots, is_tr = memory.add(obs, act, rew, real_next, terminated, truncated)
+    sampler.added(slots, is_tr)
+    return next_obs, infos
 
 
 def _stacked_vec_env(num_envs: int) -> gym.vector.VectorEnv:

@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -260,3 +261,60 @@ def inference_forward(net: nn.Module) -> Callable[[Tensor], Tensor]:
         return x
 
     return forward
+
+
+# ---- DQN's MLP Q-network without autograd --------------------------------------------------
+
+
+def mlp_loss_and_grads(layers: list[nn.Linear], obs: Tensor, act: Tensor, y: Tensor,
+                       weights: Tensor | None, kind: str,
+                       loss_fn: Callable[[Tensor, Tensor, Tensor | None, str], Tensor]
+                       ) -> tuple[Tensor, Tensor, list[Tensor]]:
+    """(L(φ), Q_φ(s_i, a_i), ∇_φ L) for a ReLU MLP Q-network, backpropagation written out.
+
+    Forward h_0 = s, h_k = relu(W_k h_{k−1} + b_k), Q = W_L h_{L−1} + b_L. With δ_L = ∂L/∂Q,
+    which is nonzero only in column a_i, where it is w_i ℓ'(Q_φ(s_i, a_i) − y_i) / N:
+        ∂L/∂W_k = δ_kᵀ h_{k−1},   ∂L/∂b_k = Σ_i δ_k,i,   δ_{k−1} = δ_k W_k ⊙ [h_{k−1} > 0].
+    The same numbers as autograd (tests/test_dqn_math.py), in ~2/3 of the time: at batch 64
+    autograd's graph bookkeeping costs about as much as the matrix products themselves.
+    """
+    with torch.no_grad():
+        h = [obs.float()]  # h_0 .. h_{L−1}, then Q
+        for k, layer in enumerate(layers):
+            z = torch.addmm(layer.bias, h[-1], layer.weight.t())
+            h.append(z.relu_() if k < len(layers) - 1 else z)
+        q = h.pop()  # (B, A)
+        q_sa = q.gather(1, act).squeeze(1)  # (B,)
+        loss = loss_fn(q_sa, y, weights, kind)
+        td = q_sa - y
+        dl = td.clamp(-1.0, 1.0) if kind == "huber" else 2.0 * td  # ℓ'(δ): Huber's is clipped
+        if weights is not None:
+            dl = dl * weights
+        delta = torch.zeros_like(q).scatter_(1, act, (dl / len(td)).unsqueeze(1))  # (B, A)
+        grads: list[Tensor] = []
+        for k in range(len(layers) - 1, -1, -1):
+            grads[:0] = [delta.t().mm(h[k]), delta.sum(0)]
+            if k > 0:  # relu' = [h > 0]
+                delta = delta.mm(layers[k].weight).masked_fill_(h[k] <= 0, 0.0)
+    return loss, q_sa, grads
+
+
+def numpy_greedy(layers: list[nn.Linear] | None, device: torch.device
+                 ) -> Callable[[np.ndarray], np.ndarray] | None:
+    """argmax_a Q_φ(s, a) of a plain ReLU MLP in NumPy, on views of φ's own storage (the
+    optimiser updates φ in place, so the views always hold the current φ): ~10 µs per step
+    against ~45 µs through torch's dispatcher for the same 3 matrix products. None where that
+    does not apply (another network, or not on the CPU)."""
+    if device.type != "cpu" or layers is None:
+        return None
+    ops = [(m.weight.detach().numpy().T, m.bias.detach().numpy()) for m in layers]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)  # (N, obs_dim)
+        for k, (w_t, b) in enumerate(ops):
+            x = x @ w_t + b
+            if k < len(ops) - 1:
+                x = np.maximum(x, 0.0)
+        return x.argmax(axis=1)
+
+    return act

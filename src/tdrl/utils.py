@@ -15,6 +15,11 @@ import torch
 from tdrl.errors import UserError
 
 
+def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
+    """Linear from `start` to `end` over `duration` steps, then flat (ε, α, PER's β)."""
+    return start + (end - start) * min(step / max(duration, 1.0), 1.0)
+
+
 def seed_everything(seed: int) -> np.random.Generator:
     """Seed Python, NumPy and PyTorch; return the NumPy generator the algorithm should use."""
     random.seed(seed)

@@ -14,10 +14,7 @@ Termination stops bootstrapping; truncation (time limit) bootstraps from the tru
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -26,18 +23,20 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tdrl import checkpoint
+from tdrl import fast
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
-from tdrl.config import check_run_settings, from_dict, to_dict
+from tdrl.config import OffPolicyConfig, from_dict, run_defaults
 from tdrl.envs import make_env
-from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
+from tdrl.envs.spaces import Spaces, check_spaces
+from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError, UserError
-from tdrl.evaluation import Policy, evaluate_policy
-from tdrl.nets import mlp, polyak_update
-from tdrl.optim import apply_gradients, clip_grad_norm
+from tdrl.evaluation import Policy
+from tdrl.fast import apply_gradients, clip_grad_norm
+from tdrl.loops.offpolicy import train_offpolicy
+from tdrl.nets import hard_update, mlp, polyak_update
 from tdrl.replay import FrameReplay, PrioritizedSampler, Sample, UniformSampler, VectorReplay
 from tdrl.run import Run
-from tdrl.utils import flush_denormals, resolve_device, rng_state, seed_everything, set_rng_state
+from tdrl.utils import linear_schedule
 
 # ---- the math ----------------------------------------------------------------------------
 
@@ -94,7 +93,8 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
     params = optimizer.param_groups[0]["params"]
     layers = getattr(q_net, "relu_mlp", None)
     if layers is not None and len(params) == 2 * len(layers) and params[0] is layers[0].weight:
-        loss, q_sa, grads = mlp_loss_and_grads(layers, b.obs, act, y, sample.weights, cfg.loss)
+        loss, q_sa, grads = fast.mlp_loss_and_grads(layers, b.obs, act, y, sample.weights,
+                                                     cfg.loss, dqn_loss)
     else:
         q_sa = q_net(b.obs).gather(1, act).squeeze(1)  # Q_φ(s_i, a_i), (B,)
         loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
@@ -107,43 +107,6 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
     if sample.weights is not None:  # prioritised replay's new priorities |δ_i|
         metrics["td_abs"] = (q_sa.detach() - y).abs()
     return metrics
-
-
-def mlp_loss_and_grads(layers: list[nn.Linear], obs: torch.Tensor, act: torch.Tensor,
-                       y: torch.Tensor, weights: torch.Tensor | None, kind: str
-                       ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
-    """(L(φ), Q_φ(s_i, a_i), ∇_φ L) for a ReLU MLP Q-network, backpropagation written out.
-
-    Forward h_0 = s, h_k = relu(W_k h_{k−1} + b_k), Q = W_L h_{L−1} + b_L. With δ_L = ∂L/∂Q,
-    which is nonzero only in column a_i, where it is w_i ℓ'(Q_φ(s_i, a_i) − y_i) / N:
-        ∂L/∂W_k = δ_kᵀ h_{k−1},   ∂L/∂b_k = Σ_i δ_k,i,   δ_{k−1} = δ_k W_k ⊙ [h_{k−1} > 0].
-    The same numbers as autograd (tests/test_dqn_math.py), in ~2/3 of the time: at batch 64
-    autograd's graph bookkeeping costs about as much as the matrix products themselves.
-    """
-    with torch.no_grad():
-        h = [obs.float()]  # h_0 .. h_{L−1}, then Q
-        for k, layer in enumerate(layers):
-            z = torch.addmm(layer.bias, h[-1], layer.weight.t())
-            h.append(z.relu_() if k < len(layers) - 1 else z)
-        q = h.pop()  # (B, A)
-        q_sa = q.gather(1, act).squeeze(1)  # (B,)
-        loss = dqn_loss(q_sa, y, weights, kind)
-        td = q_sa - y
-        dl = td.clamp(-1.0, 1.0) if kind == "huber" else 2.0 * td  # ℓ'(δ): Huber's is clipped
-        if weights is not None:
-            dl = dl * weights
-        delta = torch.zeros_like(q).scatter_(1, act, (dl / len(td)).unsqueeze(1))  # (B, A)
-        grads: list[torch.Tensor] = []
-        for k in range(len(layers) - 1, -1, -1):
-            grads[:0] = [delta.t().mm(h[k]), delta.sum(0)]
-            if k > 0:  # relu' = [h > 0]
-                delta = delta.mm(layers[k].weight).masked_fill_(h[k] <= 0, 0.0)
-    return loss, q_sa, grads
-
-
-def linear_schedule(start: float, end: float, duration: float, step: int) -> float:
-    """Linear from `start` to `end` over `duration` steps, then flat (ε and PER's β)."""
-    return start + (end - start) * min(step / max(duration, 1.0), 1.0)
 
 
 # ---- networks ----------------------------------------------------------------------------
@@ -214,29 +177,14 @@ def build_q_network(cfg: Config, obs_shape: tuple[int, ...], n_actions: int) -> 
 
 
 @dataclass(frozen=True)
-class Config:
-    env: str = "CartPole-v1"
-    """Gymnasium id: vector or ALE/ image observations, Discrete actions."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make (Atari: repeat_action_probability, default 0)."""
-    seed: int = 0
-    """Seed of networks, exploration, replay sampling and env resets."""
-    total_steps: int = 100_000
-    """Environment steps to learn from (summed over envs; Atari: agent steps = 4 frames)."""
-    gamma: float = 0.99
-    """Discount factor γ."""
+@run_defaults(batch_size=32, buffer_size=100_000, learning_starts=1_000)
+class Config(OffPolicyConfig):
     lr: float = 2.5e-4
     """Learning rate α (2015: 0.00025)."""
     lr_end: float | None = None
     """Anneal α linearly from lr to this over total_steps (the zoo's `lin_` schedules); null: constant."""
     optimizer: Literal["adam", "rmsprop"] = "adam"
     """adam (the zoo's presets) or rmsprop (the papers; 2015: momentum-free, ε=0.01, ρ=0.95)."""
-    batch_size: int = 32
-    """Minibatch size N (both papers: 32)."""
-    buffer_size: int = 100_000
-    """Replay capacity in transitions (papers: 1M; needs ~7.1 GB for Atari frames)."""
-    learning_starts: int = 1_000
-    """Env steps of uniformly random acting before the first update (2015: 50,000)."""
     train_freq: int = 4
     """Update every k env steps (2015: 4)."""
     gradient_steps: int = 1
@@ -283,31 +231,10 @@ class Config:
     """Atari training: a lost life is terminal for learning (evaluation plays whole games)."""
     clip_rewards: bool = True
     """Atari training: rewards clipped to their sign (evaluation reports the real score)."""
-    eval_every: int = 0
-    """Greedy evaluation every this many env steps (0: only at the end)."""
-    save_best: bool = True
-    """Keep checkpoints/best.pt: the policy of the best evaluation so far (SB3's EvalCallback
-    best_model); `tdrl eval RUN --checkpoint RUN/checkpoints/best.pt` evaluates it."""
-    save_buffer: bool = True
-    """Put the replay buffer into checkpoints (exact resume; large for Atari)."""
-    device: str = "cpu"
-    """Torch device: cpu, cuda, cuda:N or auto."""
-    num_envs: int = 1
-    """Parallel envs for collection (tdrl.envs.vector.make_vec_env)."""
-    eval_episodes: int = 10
-    """Greedy episodes (Atari: whole games) at each evaluation."""
-    log_every: int = 1_000
-    """Log metrics every this many env steps."""
-    checkpoint_every: int = 50_000
-    """Checkpoint every this many env steps (0: only at the end)."""
-    threads: int = 1
-    """Torch intra-op threads (0 keeps torch's default)."""
 
     def __post_init__(self) -> None:
-        check_run_settings(self)
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
-        for name in ("batch_size", "buffer_size", "train_freq", "gradient_steps",
+        super().__post_init__()
+        for name in ("train_freq", "gradient_steps",
                      "target_update_interval", "n_step", "frame_stack", "frame_skip"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}; "
@@ -326,9 +253,6 @@ class Config:
             raise ConfigError("max_grad_norm must be > 0; pass null to switch clipping off")
         if not self.hidden_sizes:
             raise ConfigError("hidden_sizes needs at least one layer, e.g. --hidden-sizes 64,64")
-        if self.buffer_size < self.batch_size:
-            raise ConfigError(f"buffer_size ({self.buffer_size}) must be >= batch_size "
-                              f"({self.batch_size})")
 
 
 # ---- environments ------------------------------------------------------------------------
@@ -352,16 +276,7 @@ def make_eval_env(cfg: Config, render_mode: str | None = None, **kwargs: Any) ->
     return make_env(cfg.env, render_mode=render_mode, **kwargs)
 
 
-def _spaces(envs: gym.vector.VectorEnv, env_id: str) -> tuple[tuple[int, ...], int, np.dtype]:
-    obs_space, act_space = envs.single_observation_space, envs.single_action_space
-    if not isinstance(act_space, gym.spaces.Discrete):
-        raise UserError(f"DQN needs Discrete actions; '{env_id}' has {act_space}: use sac or td3")
-    if not isinstance(obs_space, gym.spaces.Box):
-        raise UserError(f"DQN needs Box observations; '{env_id}' has {obs_space}: use q_learning")
-    return tuple(obs_space.shape), int(act_space.n), obs_space.dtype
-
-
-# ---- the loop ----------------------------------------------------------------------------
+# ---- the agent the off-policy loop drives ------------------------------------------------
 
 
 def greedy_actions(q_net: nn.Module, obs: np.ndarray, device: torch.device) -> np.ndarray:
@@ -369,172 +284,110 @@ def greedy_actions(q_net: nn.Module, obs: np.ndarray, device: torch.device) -> n
         return q_net(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
 
 
-def acting_policy(q_net: QNetwork, device: torch.device) -> Callable[[np.ndarray], np.ndarray]:
-    """argmax_a Q_φ(s, a) for collection, one env step at a time.
+class DQNAgent:
+    """Q_φ, Q_φ⁻, the optimiser and the replay memory, as `tdrl.loops.offpolicy` drives them."""
 
-    A plain MLP on the CPU runs in NumPy on views of φ's own storage (the optimiser updates φ in
-    place, so the views always hold the current φ): ~10 µs per step against ~45 µs through
-    torch's dispatcher for the same 3 matrix products. Other networks go through torch.
-    """
-    layers = q_net.relu_mlp
-    if device.type != "cpu" or layers is None:
-        return lambda obs: greedy_actions(q_net, obs, device)
-    # (W_kᵀ, b_k) as views: no copy, and always the current φ
-    ops = [(m.weight.detach().numpy().T, m.bias.detach().numpy()) for m in layers]
+    def __init__(self, cfg: Config, envs: gym.vector.VectorEnv, device: torch.device):
+        self.cfg, self.device = cfg, device
+        self.spaces = check_spaces(envs.single_observation_space, envs.single_action_space,
+                                   "dqn", cfg.env, actions="discrete", observations="any")
+        obs_shape, n_actions = self.spaces.obs_shape, self.spaces.act_dim
+        self.q_net = build_q_network(cfg, obs_shape, n_actions).to(device)
+        self.target_net = build_q_network(cfg, obs_shape, n_actions).to(device)
+        self.target_net.load_state_dict(self.q_net.state_dict())
+        self.target_net.requires_grad_(False)
+        self.optimizer = _optimizer(cfg, self.q_net)
+        self.memory: FrameReplay | VectorReplay
+        if len(obs_shape) == 3:
+            self.memory = FrameReplay(cfg.buffer_size, cfg.num_envs, obs_shape[1:], obs_shape[0],
+                                      device=device)
+        else:
+            self.memory = VectorReplay(cfg.buffer_size, cfg.num_envs, obs_shape,
+                                       np.dtype(self.spaces.obs_dtype), device=device)
+        self.memory.n_step = cfg.n_step
+        self.sampler: UniformSampler | PrioritizedSampler = (
+            PrioritizedSampler(self.memory, cfg.per_alpha, cfg.per_beta_start, cfg.per_eps,
+                               seed=cfg.seed)
+            if cfg.prioritized else UniformSampler(self.memory, seed=cfg.seed))
+        self.act_greedy = fast.numpy_greedy(self.q_net.relu_mlp, device) or (
+            lambda obs: greedy_actions(self.q_net, obs, device))
+        self.explore_steps = cfg.exploration_fraction * cfg.total_steps
 
-    def act(obs: np.ndarray) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float32)  # (N, obs_dim)
-        for k, (w_t, b) in enumerate(ops):
-            x = x @ w_t + b
-            if k < len(ops) - 1:
-                x = np.maximum(x, 0.0)
-        return x.argmax(axis=1)
+    def epsilon(self, step: int) -> float:
+        return linear_schedule(self.cfg.eps_start, self.cfg.eps_end, self.explore_steps, step)
 
-    return act
+    def random_actions(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return rng.integers(self.spaces.act_dim, size=n)
 
+    def explore(self, obs: np.ndarray, step: int, rng: np.random.Generator) -> np.ndarray:
+        """ε-greedy: a uniform action with probability ε, else argmax_a Q_φ(s, a)."""
+        n, n_actions = len(obs), self.spaces.act_dim
+        explore = rng.random(n) < self.epsilon(step)
+        if explore.all():
+            return rng.integers(n_actions, size=n)
+        return np.where(explore, rng.integers(n_actions, size=n), self.act_greedy(obs))
 
-def game_scores(infos: dict[str, Any]) -> list[float]:
-    """Real scores of the Atari games that ended this step (SAME_STEP: in `final_info`)."""
-    final = infos.get("final_info", {})
-    if "_game_score" not in final:
-        return []
-    return [float(x) for x in final["game_score"][final["_game_score"]]]
+    def to_env(self, act: np.ndarray) -> np.ndarray:
+        return act
 
+    def store(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
+              terminated: np.ndarray, truncated: np.ndarray, reset_obs: np.ndarray) -> None:
+        if isinstance(self.memory, FrameReplay):
+            slots, is_tr = self.memory.add(act, rew, next_obs, terminated, truncated, reset_obs)
+        else:
+            slots, is_tr = self.memory.add(obs, act, rew, next_obs, terminated, truncated)
+        self.sampler.added(slots, is_tr)
 
-def collect(envs: gym.vector.VectorEnv, memory: FrameReplay | VectorReplay,
-            sampler: UniformSampler | PrioritizedSampler, obs: np.ndarray,
-            act: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-    """Step all envs once and store (s, a, r, s', terminated) with the true s' at episode ends.
+    def episode_reset(self, obs: np.ndarray) -> None:
+        if isinstance(self.memory, FrameReplay):
+            self.memory.restart(obs)
+        else:  # episodes cut by a resume with several envs end as truncations (else a no-op)
+            self.memory.break_episodes()
 
-    SAME_STEP autoreset: the step that ends an episode already returns the next episode's first
-    observation, so no fake "reset transition" is ever produced.
-    """
-    next_obs, rew, terminated, truncated, infos = envs.step(act)
-    real_next = real_next_obs(next_obs, infos)  # truncation bootstraps from the true s'
-    if isinstance(memory, FrameReplay):
-        slots, is_tr = memory.add(act, rew, real_next, terminated, truncated, next_obs)
-    else:
-        slots, is_tr = memory.add(obs, act, rew, real_next, terminated, truncated)
-    sampler.added(slots, is_tr)
-    return next_obs, infos
+    def updates_due(self, step: int, prev: int, n_updates: int) -> int:
+        # g gradient steps per round, one round every train_freq env steps; strictly after
+        # learning_starts, as the papers' replay start
+        if step <= self.cfg.learning_starts:
+            return 0
+        return (step // self.cfg.train_freq - prev // self.cfg.train_freq) * self.cfg.gradient_steps
+
+    def update(self, n: int, step: int, n_updates: int) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        if isinstance(self.sampler, PrioritizedSampler):
+            self.sampler.beta = linear_schedule(cfg.per_beta_start, 1.0, cfg.total_steps, step)
+        if cfg.lr_end is not None:  # set before each round, as SB3 does for its schedules
+            self.optimizer.param_groups[0]["lr"] = linear_schedule(cfg.lr, cfg.lr_end,
+                                                                   cfg.total_steps, step)
+        metrics = _train_round(self.q_net, self.target_net, self.optimizer, self.sampler, cfg,
+                               n, n_updates)
+        return metrics | {"train/epsilon": torch.tensor(self.epsilon(step))}
+
+    def policy(self) -> Policy:
+        return _policy(self.q_net, self.device)
+
+    def state_dict(self, with_buffer: bool) -> dict[str, Any]:
+        state: dict[str, Any] = {
+            "q_net": self.q_net.state_dict(), "target_net": self.target_net.state_dict(),
+            "optimizer": self.optimizer.state_dict(), "spaces": self.spaces.as_state(),
+            "with_buffer": with_buffer}
+        if with_buffer:
+            state |= {"memory": self.memory.state_dict(), "sampler": self.sampler.state_dict()}
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.q_net.load_state_dict(state["q_net"])
+        self.target_net.load_state_dict(state["target_net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if "memory" in state:
+            self.memory.load_state_dict(state["memory"])
+            self.sampler.load_state_dict(state["sampler"])
 
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
-    with flush_denormals():  # Adam's second moments decay into slow denormal floats
-        return _train(cfg, run)
-
-
-def _train(cfg: Config, run: Run) -> dict[str, Any]:
-    device = resolve_device(cfg.device)
-    rng = seed_everything(cfg.seed)
-    envs = make_train_envs(cfg)
-    obs_shape, n_actions, obs_dtype = _spaces(envs, cfg.env)
-    images = len(obs_shape) == 3
-    q_net = build_q_network(cfg, obs_shape, n_actions).to(device)
-    target_net = build_q_network(cfg, obs_shape, n_actions).to(device)
-    target_net.load_state_dict(q_net.state_dict())
-    target_net.requires_grad_(False)
-    optimizer = _optimizer(cfg, q_net)
-    memory: FrameReplay | VectorReplay
-    if images:
-        memory = FrameReplay(cfg.buffer_size, cfg.num_envs, obs_shape[1:], obs_shape[0],
-                             device=device)
-    else:
-        memory = VectorReplay(cfg.buffer_size, cfg.num_envs, obs_shape, obs_dtype, device=device)
-    memory.n_step = cfg.n_step
-    sampler: UniformSampler | PrioritizedSampler = (
-        PrioritizedSampler(memory, cfg.per_alpha, cfg.per_beta_start, cfg.per_eps, seed=cfg.seed)
-        if cfg.prioritized else UniformSampler(memory, seed=cfg.seed))
-
-    step, updates = run.start_step, 0
-    state = run.resume_state
-    if state is not None:
-        q_net.load_state_dict(state["q_net"])
-        target_net.load_state_dict(state["target_net"])
-        optimizer.load_state_dict(state["optimizer"])
-        if "memory" in state:
-            memory.load_state_dict(state["memory"])
-            sampler.load_state_dict(state["sampler"])
-        updates = int(state["updates"])
-        set_rng_state(rng, state["rng"])
-        torch.set_rng_state(state["torch_rng"])
-    # D starts empty without a saved buffer: refill it for learning_starts steps before updates
-    learn_from = cfg.learning_starts if state is None or "memory" in state else (
-        run.start_step + max(cfg.learning_starts, cfg.batch_size))
-    # a resumed run restarts its envs: pending episodes end there as truncations
-    obs, _ = envs.reset(seed=int(rng.integers(2**31)) if state else cfg.seed)
-    envs.action_space.seed(int(rng.integers(2**31)))
-    if isinstance(memory, FrameReplay):
-        memory.reset(obs)
-    elif state is not None:
-        memory.break_episodes()
-
-    act_greedy = acting_policy(q_net, device)
-    progress = run.progress(cfg.total_steps, "dqn")
-    recent: list[tuple[float, int]] = []
-    scores: list[float] = []
-    metrics: dict[str, Any] = {}
-    explore_steps = cfg.exploration_fraction * cfg.total_steps
-    last_log, last_ckpt, last_eval = step, step, step
-    t0, cpu0, step0 = time.perf_counter(), time.process_time(), step
-    summary: dict[str, Any] = {}
-    while step < cfg.total_steps:
-        eps = linear_schedule(cfg.eps_start, cfg.eps_end, explore_steps, step)
-        if step < cfg.learning_starts:  # fill D with a uniformly random policy first
-            act = envs.action_space.sample()
-        else:
-            explore = rng.random(cfg.num_envs) < eps
-            act = (rng.integers(n_actions, size=cfg.num_envs) if explore.all()
-                   else np.where(explore, rng.integers(n_actions, size=cfg.num_envs),
-                                 act_greedy(obs)))
-        obs, infos = collect(envs, memory, sampler, obs, act)
-        prev, step = step, step + cfg.num_envs
-        recent += finished_episodes(infos)
-        scores += game_scores(infos)
-
-        rounds = step // cfg.train_freq - prev // cfg.train_freq
-        if step > learn_from and rounds > 0:
-            if isinstance(sampler, PrioritizedSampler):
-                sampler.beta = linear_schedule(cfg.per_beta_start, 1.0, cfg.total_steps, step)
-            if cfg.lr_end is not None:  # set before each round, as SB3 does for its schedules
-                optimizer.param_groups[0]["lr"] = linear_schedule(cfg.lr, cfg.lr_end,
-                                                                  cfg.total_steps, step)
-            metrics = _train_round(q_net, target_net, optimizer, sampler, cfg,
-                                   rounds * cfg.gradient_steps, updates)
-            updates += rounds * cfg.gradient_steps
-
-        if step - last_log >= cfg.log_every:
-            last_log = step
-            out = {k: v for k, v in metrics.items() if k != "td_abs"}
-            out |= {"train/epsilon": eps, "charts/sps": (step - step0) / (time.perf_counter() - t0)}
-            if recent:
-                out["train/episode_return"] = float(np.mean([r for r, _ in recent]))
-                out["train/episode_length"] = float(np.mean([n for _, n in recent]))
-                recent = []
-            if scores:
-                out["train/game_score"] = float(np.mean(scores))
-                scores = []
-            run.log(step, out)
-        if cfg.eval_every and step - last_eval >= cfg.eval_every:
-            last_eval = step
-            summary = _evaluate(cfg, run, q_net, device, step)
-            _keep_best(cfg, run, q_net, step, summary, obs_shape, n_actions)
-        progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
-        if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every:
-            last_ckpt = step
-            run.save_checkpoint(step, _state(cfg, q_net, target_net, optimizer, memory, sampler,
-                                             updates, rng, obs_shape, n_actions))
-    progress.close()
-    envs.close()
-    sps = (step - step0) / (time.perf_counter() - t0)
-    cpu_sps = (step - step0) / max(time.process_time() - cpu0, 1e-9)  # steps per CPU second
-    run.save_checkpoint(step, _state(cfg, q_net, target_net, optimizer, memory, sampler, updates,
-                                     rng, obs_shape, n_actions))
-    if cfg.eval_episodes and (not cfg.eval_every or last_eval != step):
-        summary = _evaluate(cfg, run, q_net, device, step)
-        _keep_best(cfg, run, q_net, step, summary, obs_shape, n_actions)
-    return {"steps": step, "updates": updates, "sps": sps, "cpu_sps": cpu_sps, **summary,
-            **_best_summary(run)}
+    return train_offpolicy(cfg, run, lambda envs, device: DQNAgent(cfg, envs, device),
+                           make_envs=lambda: make_train_envs(cfg),
+                           make_eval_env=lambda: make_eval_env(cfg),
+                           update_every=cfg.train_freq)
 
 
 def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
@@ -567,9 +420,7 @@ def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim
             sampler.update_priorities(sample.idx, metrics["td_abs"])
         if (updates + i + 1) % cfg.target_update_interval == 0:
             if cfg.tau == 1.0:  # φ⁻ ← φ
-                with torch.no_grad():
-                    torch._foreach_copy_(list(target_net.parameters()),
-                                         list(q_net.parameters()))
+                hard_update(target_net, q_net)
             else:
                 polyak_update(target_net, q_net, rho=1.0 - cfg.tau)
     return metrics
@@ -607,53 +458,6 @@ def _optimizer(cfg: Config, q_net: nn.Module) -> torch.optim.Optimizer:
         return torch.optim.Adam(q_net.parameters(), lr=cfg.lr, foreach=True)
 
 
-def _evaluate(cfg: Config, run: Run, q_net: nn.Module, device: torch.device,
-              step: int) -> dict[str, Any]:
-    if not cfg.eval_episodes:
-        return {}
-    result = evaluate_policy(make_eval_env(cfg), _policy(q_net, device), cfg.eval_episodes,
-                             seed=cfg.seed)
-    run.log(step, {"eval/return_mean": result["return_mean"],
-                   "eval/return_std": result["return_std"]})
-    return {"eval_return_mean": result["return_mean"], "eval_return_std": result["return_std"]}
-
-
-def _best_path(run: Run) -> Path:
-    return run.checkpoint_dir / "best.pt"  # not step_*.pt: never pruned, never resumed from
-
-
-def _best_summary(run: Run) -> dict[str, Any]:
-    if not _best_path(run).exists():
-        return {}
-    best = checkpoint.load(_best_path(run))
-    return {"best_eval_return_mean": best["state"]["eval_return_mean"], "best_eval_step": best["step"]}
-
-
-def _keep_best(cfg: Config, run: Run, q_net: nn.Module, step: int, summary: dict[str, Any],
-               obs_shape: tuple[int, ...], n_actions: int) -> None:
-    """Write best.pt when this evaluation beats the best one so far (kept in best.pt itself)."""
-    if not cfg.save_best or "eval_return_mean" not in summary:
-        return
-    previous = _best_summary(run).get("best_eval_return_mean", -float("inf"))
-    if summary["eval_return_mean"] > previous:
-        state = {"q_net": q_net.state_dict(), "obs_shape": list(obs_shape), "n_actions": n_actions,
-                 "eval_return_mean": summary["eval_return_mean"]}
-        checkpoint.save(_best_path(run), "dqn", step, state, to_dict(cfg))
-
-
-def _state(cfg: Config, q_net: nn.Module, target_net: nn.Module,
-           optimizer: torch.optim.Optimizer, memory: FrameReplay | VectorReplay,
-           sampler: UniformSampler | PrioritizedSampler, updates: int, rng: np.random.Generator,
-           obs_shape: tuple[int, ...], n_actions: int) -> dict[str, Any]:
-    state: dict[str, Any] = {
-        "q_net": q_net.state_dict(), "target_net": target_net.state_dict(),
-        "optimizer": optimizer.state_dict(), "updates": updates, "rng": rng_state(rng),
-        "torch_rng": torch.get_rng_state(), "obs_shape": list(obs_shape), "n_actions": n_actions}
-    if cfg.save_buffer:
-        state |= {"memory": memory.state_dict(), "sampler": sampler.state_dict()}
-    return state
-
-
 def _policy(q_net: nn.Module, device: torch.device) -> Policy:
     def policy(obs: Any) -> int:
         return int(greedy_actions(q_net, np.asarray(obs)[None], device)[0])
@@ -664,8 +468,9 @@ def _policy(q_net: nn.Module, device: torch.device) -> Policy:
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """Greedy policy a = argmax_a Q_φ(s, a) from a checkpoint."""
     cfg = from_dict(Config, payload["config"], source="checkpoint config")
-    state = payload["state"]
-    q_net = build_q_network(cfg, tuple(int(d) for d in state["obs_shape"]), int(state["n_actions"]))
+    state = payload["state"].get("agent", payload["state"])  # step_*.pt or best.pt
+    spaces = Spaces.from_state(state["spaces"])
+    q_net = build_q_network(cfg, spaces.obs_shape, spaces.act_dim)
     q_net.load_state_dict(state["q_net"])
     q_net.eval()
     return _policy(q_net.to(device), torch.device(device))

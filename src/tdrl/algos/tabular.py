@@ -8,19 +8,21 @@ Q-learning:    y = r + γ (1 − terminated) max_a' Q(s', a'),   Q(s, a) ← Q(s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import itertools
+from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from tdrl.config import check_run_settings
+from tdrl.config import RunConfig, run_defaults
 from tdrl.envs import make_env
 from tdrl.envs.model import TabularModel, grid_shape, tabular_model
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
-from tdrl.plotting import grid_table, plot_values_and_policy
-from tdrl.run import Run
-from tdrl.utils import rng_state, seed_everything, set_rng_state
+from tdrl.plotting import goal_cells, grid_table, plot_values_and_policy
+from tdrl.run import Every, Run
+from tdrl.utils import linear_schedule, rng_state, seed_everything, set_rng_state
 
 # ---- the math ----------------------------------------------------------------------------
 
@@ -35,17 +37,26 @@ def bellman_backup(Q: np.ndarray, model: TabularModel, gamma: float) -> np.ndarr
     return model.r + gamma * model.P_cont @ V  # (S, A) = (S, A) + (S, A, S') @ (S',)
 
 
+def q_iteration_sweeps(model: TabularModel, gamma: float, tol: float, Q: np.ndarray
+                       ) -> Iterator[tuple[np.ndarray, float]]:
+    """Q_{k+1} = r + γ Σ_s' P(s'|s,a)(1 − d) max_a' Q_k(s', a') from Q, one (Q_{k+1}, residual
+    max|Q_{k+1} − Q_k|) per sweep, until the residual falls below tol."""
+    while True:
+        Q_next = bellman_backup(Q, model, gamma)
+        residual = float(np.abs(Q_next - Q).max())
+        Q = Q_next
+        yield Q, residual
+        if residual < tol:
+            return
+
+
 def q_iteration(model: TabularModel, gamma: float, tol: float = 1e-10,
                 max_sweeps: int = 10_000) -> tuple[np.ndarray, list[float]]:
     """Iterate the Bellman backup from Q_0 = 0 until the residual max|Q_{k+1} − Q_k| < tol."""
-    Q = np.zeros_like(model.r)
-    residuals: list[float] = []
-    for _ in range(max_sweeps):
-        Q_next = bellman_backup(Q, model, gamma)
-        residuals.append(float(np.abs(Q_next - Q).max()))
-        Q = Q_next
-        if residuals[-1] < tol:
-            break
+    Q, residuals = np.zeros_like(model.r), []
+    for Q_k, residual in itertools.islice(q_iteration_sweeps(model, gamma, tol, Q), max_sweeps):
+        Q = Q_k
+        residuals.append(residual)
     return Q, residuals
 
 
@@ -59,66 +70,32 @@ def q_learning_target(rew: float, next_q: np.ndarray, terminated: bool, gamma: f
     return rew + gamma * (1.0 - float(terminated)) * float(next_q.max())
 
 
-def linear_schedule(start: float, end: float, fraction: float, step: int, total: int) -> float:
-    """Linear from `start` to `end` over the first `fraction` of `total` steps, then flat."""
-    span = max(fraction * total, 1.0)
-    return start + (end - start) * min(step / span, 1.0)
-
-
 # ---- configs -----------------------------------------------------------------------------
 
 
-def _check_common(cfg: Any) -> None:
-    check_run_settings(cfg)
-    if not 0.0 <= cfg.gamma <= 1.0:
-        raise ConfigError(f"gamma must be in [0, 1], got {cfg.gamma}")
-    if cfg.num_envs != 1:
-        raise ConfigError("tabular methods step one env; use --num-envs 1")
+def _check_gamma(gamma: float) -> None:
+    if not 0.0 <= gamma <= 1.0:
+        raise ConfigError(f"gamma must be in [0, 1], got {gamma}; pass --gamma 0.9")
 
 
 @dataclass(frozen=True)
-class QIterationConfig:
-    env: str = "tdrl/GridWorld-v0"
-    """Gymnasium id of an env that exposes a tabular model (grid world, FrozenLake, Taxi, ...)."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make, e.g. slip=0.2 or is_slippery=false."""
-    seed: int = 0
-    """Seed for evaluation episodes (DP itself is deterministic)."""
-    total_steps: int = 10_000
-    """Maximum number of Bellman sweeps (DP reads the model, so the step axis counts sweeps)."""
+@run_defaults(env="tdrl/GridWorld-v0", total_steps=10_000, log_every=1, checkpoint_every=100)
+class QIterationConfig(RunConfig):
     gamma: float = 0.9
     """Discount factor γ."""
     tol: float = 1e-10
     """Stop when the Bellman residual max|Q_{k+1} − Q_k| falls below this."""
-    device: str = "cpu"
-    """Unused by tabular methods (NumPy); kept for the shared interface."""
-    num_envs: int = 1
-    """Tabular methods use one environment."""
-    eval_episodes: int = 10
-    """Greedy-policy episodes run after solving."""
-    log_every: int = 1
-    """Log the residual every this many sweeps."""
-    checkpoint_every: int = 100
-    """Checkpoint every this many sweeps (0: only at the end)."""
-    threads: int = 1
-    """Torch intra-op threads (unused by tabular methods)."""
 
     def __post_init__(self) -> None:
-        _check_common(self)
+        super().__post_init__()
+        _check_gamma(self.gamma)
         if self.tol <= 0:
             raise ConfigError(f"tol must be > 0, got {self.tol}")
 
 
 @dataclass(frozen=True)
-class QLearningConfig:
-    env: str = "tdrl/GridWorld-v0"
-    """Gymnasium id of an env with Discrete observations and actions."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make, e.g. random_start=true."""
-    seed: int = 0
-    """Seed of exploration, tie-breaking and episode resets."""
-    total_steps: int = 50_000
-    """Environment steps to learn from."""
+@run_defaults(env="tdrl/GridWorld-v0", total_steps=50_000, checkpoint_every=10_000)
+class QLearningConfig(RunConfig):
     gamma: float = 0.9
     """Discount factor γ."""
     lr: float = 0.5
@@ -135,21 +112,10 @@ class QLearningConfig:
     """Final ε."""
     exploration_fraction: float = 0.5
     """Fraction of total_steps over which ε decays linearly."""
-    device: str = "cpu"
-    """Unused by tabular methods (NumPy); kept for the shared interface."""
-    num_envs: int = 1
-    """Tabular methods use one environment."""
-    eval_episodes: int = 10
-    """Greedy-policy episodes at the end of training."""
-    log_every: int = 1_000
-    """Log metrics every this many env steps."""
-    checkpoint_every: int = 10_000
-    """Checkpoint (at the next episode end) every this many env steps; 0: only at the end."""
-    threads: int = 1
-    """Torch intra-op threads (unused by tabular methods)."""
 
     def __post_init__(self) -> None:
-        _check_common(self)
+        super().__post_init__()
+        _check_gamma(self.gamma)
         for name in ("lr", "lr_end", "eps_start", "eps_end", "exploration_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -170,14 +136,16 @@ def train_q_iteration(cfg: QIterationConfig, run: Run) -> dict[str, Any]:
     residuals: list[float] = list(state["residuals"]) if state else []
     progress = run.progress(cfg.total_steps, "q_iteration")
     sweep = run.start_step
-    while sweep < cfg.total_steps and not (residuals and residuals[-1] < cfg.tol):
-        Q_next = bellman_backup(Q, model, cfg.gamma)
-        residuals.append(float(np.abs(Q_next - Q).max()))
-        Q, sweep = Q_next, sweep + 1
-        if sweep % cfg.log_every == 0 or residuals[-1] < cfg.tol:
-            run.log(sweep, {"dp/bellman_residual": residuals[-1]})
-        progress.update(sweep, residual=residuals[-1])
-        if cfg.checkpoint_every and sweep % cfg.checkpoint_every == 0:
+    every_log, every_ckpt = Every(cfg.log_every), Every(cfg.checkpoint_every)
+    done = bool(residuals) and residuals[-1] < cfg.tol
+    sweeps = q_iteration_sweeps(model, cfg.gamma, cfg.tol, Q)
+    for Q, residual in itertools.islice(sweeps, 0 if done else cfg.total_steps - sweep):
+        residuals.append(residual)
+        sweep += 1
+        if every_log.due(sweep - 1, sweep) or residual < cfg.tol:
+            run.log(sweep, {"dp/bellman_residual": residual})
+        progress.update(sweep, residual=residual)
+        if every_ckpt.due(sweep - 1, sweep):
             run.save_checkpoint(sweep, {"Q": Q, "residuals": residuals})
     progress.close()
     run.save_checkpoint(sweep, {"Q": Q, "residuals": residuals})
@@ -213,15 +181,15 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
         recent_returns, recent_lengths = run.resume_state["recent"]
         set_rng_state(rng, run.resume_state["rng"])
 
-    last_checkpoint = step
+    every_log, every_ckpt, ckpt_due = Every(cfg.log_every), Every(cfg.checkpoint_every), False
     progress = run.progress(cfg.total_steps, "q_learning")
     while step < cfg.total_steps:
         # seeding every reset from (seed, episode) makes a resumed run replay exactly
         obs, _ = env.reset(seed=episode_seed(cfg.seed, episode, stream=0))
         ep_return, ep_length, done = 0.0, 0, False
         while not done and step < cfg.total_steps:
-            eps = linear_schedule(cfg.eps_start, cfg.eps_end, cfg.exploration_fraction,
-                                  step, cfg.total_steps)
+            eps = linear_schedule(cfg.eps_start, cfg.eps_end,
+                                  cfg.exploration_fraction * cfg.total_steps, step)
             if rng.random() < eps:
                 act = int(rng.integers(n_actions))
             else:  # random tie-break: with Q_0 = 0 a fixed argmax would never explore
@@ -234,7 +202,8 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
             obs, step = next_obs, step + 1
             ep_return, ep_length = ep_return + float(rew), ep_length + 1
             done = terminated or truncated
-            if step % cfg.log_every == 0:
+            ckpt_due = ckpt_due or every_ckpt.due(step - 1, step)
+            if every_log.due(step - 1, step):
                 metrics = {"train/epsilon": eps, "train/lr": alpha}
                 if recent_returns:
                     metrics["train/episode_return"] = float(np.mean(recent_returns))
@@ -248,8 +217,8 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
             episode += 1
             recent_returns.append(ep_return)
             recent_lengths.append(ep_length)
-        if cfg.checkpoint_every and step - last_checkpoint >= cfg.checkpoint_every and done:
-            last_checkpoint = step
+        if ckpt_due and done:  # at an episode end: the next reset is seeded, so resume is exact
+            ckpt_due = False
             run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng,
                                                         recent_returns, recent_lengths))
     progress.close()
@@ -269,7 +238,7 @@ def _q_learning_state(Q: np.ndarray, visits: np.ndarray, episode: int, rng: np.r
 
 def _step_size(cfg: QLearningConfig, step: int, n_visits: int) -> float:
     if cfg.lr_schedule == "linear":
-        return linear_schedule(cfg.lr, cfg.lr_end, 1.0, step, cfg.total_steps)
+        return linear_schedule(cfg.lr, cfg.lr_end, 1.0 * cfg.total_steps, step)
     if cfg.lr_schedule == "visits":
         return cfg.lr / n_visits**cfg.lr_power
     return cfg.lr
@@ -305,10 +274,11 @@ def _report(cfg: Any, run: Run, env: Any, model: TabularModel | None, Q: np.ndar
     shape = grid_shape(env)
     if shape is not None and shape[0] * shape[1] == len(Q):
         print(f"{title} on {cfg.env} (γ={cfg.gamma}): V*(s) and greedy policy a*(s)")
-        print(grid_table(V, policy, shape, terminal))
+        goal = goal_cells(model.P, model.r, terminal) if model is not None else None
+        print(grid_table(V, policy, shape, terminal, goal))
         out["picture"] = str(plot_values_and_policy(
             V, policy, shape, terminal, run.dir / "values_policy.png",
-            f"{title}: V* and greedy policy, {cfg.env}, γ={cfg.gamma}"))
+            f"{title}: V* and greedy policy, {cfg.env}, γ={cfg.gamma}", goal))
     if cfg.eval_episodes:
         result = evaluate_policy(env, table_policy(Q), cfg.eval_episodes, seed=cfg.seed)
         run.log(step, {"eval/return_mean": result["return_mean"],

@@ -72,13 +72,28 @@ class FrameReplay:
     def reset(self, obs: np.ndarray) -> None:
         """Start episodes from stacked reset observations (N, stack, H, W)."""
         for env in range(self.num_envs):
-            if self.started:  # interrupted episode (resume): its last step ends as a truncation
-                prev = self._slot(env, int(self.cursor[env]) - 1)
-                if self.valid[prev]:  # the current frame stays as that episode's final frame
-                    self.ends[prev] = 1.0
+            self._reset_env(env, obs[env])
+        self.started = True
+
+    def _reset_env(self, env: int, obs: np.ndarray) -> None:
+        if self.started:  # interrupted episode (resume): its last step ends as a truncation
+            prev = self._slot(env, int(self.cursor[env]) - 1)
+            if self.valid[prev]:  # the current frame stays as that episode's final frame
+                self.ends[prev] = 1.0
+        else:
+            self.cursor[env] = -1
+        self._write_frame(env, obs[-1], first=True)
+
+    def restart(self, obs: np.ndarray) -> None:
+        """The envs were reset by the loop (seeded). Where an episode has just ended, the
+        autoreset's first frame (not used by any transition yet) is replaced by the new one;
+        elsewhere (a run's start, or several envs resumed mid-episode) as `reset`."""
+        for env in range(self.num_envs):
+            slot = self._slot(env, int(self.cursor[env]))
+            if self.started and self.first[slot] and not self.valid[slot]:
+                self.frames[slot] = torch.from_numpy(np.asarray(obs[env][-1]))
             else:
-                self.cursor[env] = -1
-            self._write_frame(env, obs[env][-1], first=True)
+                self._reset_env(env, obs[env])
         self.started = True
 
     def add(self, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
