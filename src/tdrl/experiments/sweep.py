@@ -128,7 +128,7 @@ def _field_owners(name: str, exclude: str) -> list[str]:
         try:
             if name in field_types(spec.config_cls()):
                 owners.append(spec.name)
-        except UserError:  # an algorithm whose optional dependency is missing
+        except (UserError, ImportError):  # an algorithm this build cannot import: no hint
             continue
     return owners
 
