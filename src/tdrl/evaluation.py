@@ -29,10 +29,10 @@ def evaluate_policy(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
     try:
         return _run_episodes(env, policy, episodes, seed)
     except Exception as e:
-        from tdrl.video import NO_BACKEND, is_gl_failure
+        from tdrl.video import is_gl_failure, no_backend_message
 
         if video_dir is not None and is_gl_failure(e):  # no OpenGL context for MuJoCo's camera
-            raise UserError(NO_BACKEND) from e
+            raise UserError(no_backend_message()) from e
         raise
     finally:
         env.close()

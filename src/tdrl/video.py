@@ -18,6 +18,9 @@ import importlib.util
 import os
 import subprocess
 import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 # (MUJOCO_GL value, library ctypes looks for, Debian/Ubuntu package that provides it)
 GL_BACKENDS = (("egl", "EGL", "libegl1"), ("osmesa", "OSMesa", "libosmesa6"))
@@ -71,6 +74,31 @@ def select_gl_backend() -> str | None:
 
 
 def is_gl_failure(error: BaseException) -> bool:
-    """True for the errors MuJoCo's renderer raises when no OpenGL context can be made."""
-    text = str(error)
-    return type(error).__module__.startswith("mujoco") or "OpenGL" in text or "MUJOCO_GL" in text
+    """True for the errors MuJoCo's renderer raises when no OpenGL context can be made
+    (mujoco.FatalError, PyOpenGL's NullFunctionError for a missing library, Gymnasium's
+    "No OpenGL backend")."""
+    module = type(error).__module__
+    return module.startswith(("mujoco", "OpenGL")) or "opengl" in str(error).lower()
+
+
+def no_backend_message() -> str:
+    """What to install (or set) when MuJoCo cannot render here."""
+    chosen = os.environ.get("MUJOCO_GL")
+    if chosen:
+        return (f"MuJoCo could not render with MUJOCO_GL={chosen}: install its library "
+                f"(apt-get install libegl1 for egl, libosmesa6 for osmesa) or unset MUJOCO_GL "
+                f"so that tdrl picks one that works")
+    return NO_BACKEND
+
+
+def record_episodes(env_id: str, policy: Callable[[Any], Any], video_dir: str | Path,
+                    episodes: int = 1, seed: int = 0, **env_kwargs: Any) -> list[Path]:
+    """Record `episodes` of `policy` on `env_id` as MP4s in `video_dir` — what `tdrl eval
+    --video` does for a run (a random policy will do: `lambda obs: env.action_space.sample()`)."""
+    from tdrl.envs import make_env
+    from tdrl.evaluation import evaluate_policy
+
+    select_gl_backend()  # before the env exists: MuJoCo makes its renderer with the env
+    env = make_env(env_id, render_mode="rgb_array", **env_kwargs)
+    evaluate_policy(env, policy, episodes, seed=seed, video_dir=Path(video_dir))
+    return sorted(Path(video_dir).glob("*.mp4"))
