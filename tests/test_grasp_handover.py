@@ -217,6 +217,47 @@ def test_replan_never_keeps_the_reset_time_plan_while_the_object_moves() -> None
         env.close()
 
 
+def test_closed_loop_expert_aims_where_the_carried_object_will_be() -> None:
+    env = PandaGraspEnv(num_points=64, motion="handover", split="test")
+    expert = GraspExpert(env)
+    try:
+        env.reset(seed=10003)
+        expert.chosen_grasp()  # the grasp set, made at the resting pose
+        for _ in range(8):
+            env.step(expert.action())
+        now = env.object_pose()
+        grasps = expert.grasp_set()
+        assert not np.allclose(grasps, now @ expert._grasps_obj)
+        # one agent step (24 physics steps at 240 Hz) of the hand's velocity ahead
+        linear, _ = env.scene.bullet.getBaseVelocity(env.scene.object)
+        ahead = now.copy()
+        ahead[:3, 3] += 0.1 * np.asarray(linear)
+        np.testing.assert_allclose(grasps, ahead @ expert._grasps_obj, atol=1e-9)
+        assert np.linalg.norm(linear) > 0.01
+    finally:
+        env.close()
+
+
+def test_closed_loop_expert_resynthesises_once_the_hand_lifts_the_object() -> None:
+    env = PandaGraspEnv(num_points=64, motion="handover", split="test")
+    expert = GraspExpert(env)
+    try:
+        for seed in range(10000, 10030):  # an episode whose hand lifts the object > 1 cm
+            env.reset(seed=seed)
+            assert env.scene.motion is not None
+            if env.scene.motion.offset(0.8)[0][2] > 0.015:
+                break
+        expert.chosen_grasp()
+        planned_at = expert._plan_pose[2, 3]
+        for _ in range(8):
+            env.step(expert.action())
+        expert.chosen_grasp()
+        assert abs(env.object_pose()[2, 3] - planned_at) > 0.01
+        assert abs(expert._plan_pose[2, 3] - env.object_pose()[2, 3]) <= 0.01  # made anew
+    finally:
+        env.close()
+
+
 def test_open_loop_expert_misses_a_handed_over_object_the_closed_loop_one_grasps() -> None:
     env = PandaGraspEnv(num_points=64, motion="handover", split="test")
     try:

@@ -11,6 +11,15 @@ approach axis, then in a straight line along the axis into the grasp. It replans
 state it is asked about (DAgger labels, pushes) in a few milliseconds once the episode's grasp
 set exists; the only memory it keeps is that grasp set, IK seeds and the current choice.
 
+Moving objects (``motion="handover"``): with ``replan="always"`` (the default) the expert reads
+the object's pose at every call, aims where the carried object will be one step later (its
+velocity is privileged state too) and re-synthesises the grasp set whenever the hand has raised
+or lowered the object by 1 cm (grasps of a resting object stop short of the table; in the air
+they reach deeper). With ``replan="never"`` it chooses its grasp and pre-grasp at the first
+call of the episode and executes them whatever the object does afterwards: an open-loop
+planner. On a resting object the two differ only where the arm nudges the object or the
+closed-loop expert switches to a grasp that has become nearer.
+
 Labels, matching GA-DDPG: the action a*_t realises ``T_ee⁻¹ T_target`` (clipped to the action
 bounds); the goal g*_t = ``T_ee⁻¹ T_grasp`` is the chosen final grasp relative to the current
 EE, a 4×4 matrix (`geometry.pose7_from_matrix` turns it into a 7-vector).
@@ -59,8 +68,10 @@ class ExpertConfig:
     """Rays cast at the object to sample its surface (once per episode)."""
     replan: Literal["always", "never"] = "always"
     """``always``: re-read the object's pose at every call and follow it (closed loop, a
-    privileged upper bound when the object moves). ``never``: plan once, at the first call of
-    an episode, and execute that plan without looking at the object again (open loop)."""
+    privileged upper bound when the object moves); a carried object is led by one step of its
+    velocity and gets a new grasp set whenever it has risen or dropped 1 cm. ``never``: plan
+    once, at the first call of an episode, and execute that plan without looking at the object
+    again (open loop)."""
 
     def __post_init__(self) -> None:
         if not self.tilts_deg or not all(0.0 <= t < 60.0 for t in self.tilts_deg):
@@ -210,6 +221,7 @@ def approach_target(goal: np.ndarray, cfg: ExpertConfig) -> np.ndarray:
 
 _JOINT_MARGIN = 0.1  # rad
 _STICKY = 1.25  # keep the current grasp unless another is this many times nearer
+_RESYNTHESIS_RISE = 0.01  # m: a carried object this far up or down gets a new grasp set
 
 
 class GraspExpert:
@@ -256,7 +268,13 @@ class GraspExpert:
     def _object_pose(self) -> np.ndarray:
         """The object pose the expert acts on: the current one, or with ``replan="never"``
         the one it planned from."""
-        return self._plan_pose if self.config.replan == "never" else self.env.object_pose()
+        if self.config.replan == "never":
+            return self._plan_pose
+        pose = self.env.object_pose()
+        if self.env.scene.carried:  # aim where a carried object will be after this step
+            linear, _ = self.env.scene.bullet.getBaseVelocity(self.env.scene.object)
+            pose[:3, 3] += np.asarray(linear) * self.env.config.substeps / 240.0
+        return pose
 
     def _feasible(self, index: int, grasp: np.ndarray, t_world_obj: np.ndarray
                   ) -> tuple[float, ...] | None:
@@ -296,7 +314,29 @@ class GraspExpert:
         """All candidate grasps (G, 4, 4) in the world frame at the object's current pose."""
         if self._episode != self.env.episode:
             self._plan()
+        elif self._lifted_since_plan():
+            self._replan_in_air()
         return self._object_pose() @ self._grasps_obj
+
+    def _lifted_since_plan(self) -> bool:
+        """Has a hand raised or lowered the object > 1 cm since its grasp set was made?
+
+        Grasps of an object on the table stop short of it to clear the table; in the air they
+        may reach deeper, so the closed-loop expert re-synthesises (a carried object only, so
+        a resting object's episode plays exactly as without this).
+        """
+        return (self.config.replan == "always" and self.env.scene.carried and abs(
+            self.env.object_pose()[2, 3] - self._plan_pose[2, 3]) > _RESYNTHESIS_RISE)
+
+    def _replan_in_air(self) -> None:
+        """A new grasp set at the current pose, continuing with its grasp nearest the old one."""
+        previous = None
+        if self._current is not None and self._current < len(self._grasps_obj):
+            previous = self.env.object_pose() @ self._grasps_obj[self._current]
+        self._plan()
+        if previous is not None and len(self._grasps_obj):
+            grasps = self.env.object_pose() @ self._grasps_obj
+            self._current = int(np.argmin(geo.control_point_rms(previous, grasps)))
 
     def chosen_grasp(self) -> np.ndarray:
         """T_world_grasp: the feasible grasp of the goal set nearest to the EE.
