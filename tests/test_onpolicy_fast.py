@@ -13,19 +13,21 @@ import pytest
 import torch
 from torch import nn
 
+from tdrl.envs.spaces import Spaces, check_spaces
 from tdrl.envs.vector import make_vec_env
-from tdrl.onpolicy import (
-    Collector,
-    FlatParameters,
-    RunningMeanStd,
-    SpaceInfo,
-    adam_step,
-    backward_recursion,
-    inference_forward,
-    make_policy,
-    make_value,
-    space_info,
-)
+from tdrl.fast import FlatParameters, inference_forward
+from tdrl.fast import step as adam_step
+from tdrl.loops.onpolicy import Collector, RunningMeanStd
+from tdrl.onpolicy import backward_recursion, make_policy, make_value
+
+
+def space_info(obs_space, act_space, env_id):  # type: ignore[no-untyped-def]
+    return check_spaces(obs_space, act_space, "vpg", env_id, actions="either")
+
+def SpaceInfo(obs_dim, discrete, act_dim, low, high):  # type: ignore[no-untyped-def]
+    if discrete:
+        return Spaces((obs_dim,), n_actions=act_dim)
+    return Spaces((obs_dim,), act_low=tuple(low), act_high=tuple(high))
 
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])

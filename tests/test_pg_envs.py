@@ -9,8 +9,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from tdrl.envs.spaces import check_spaces
 from tdrl.envs.vector import make_vec_env
-from tdrl.onpolicy import Collector, make_policy, next_state_values, space_info
+from tdrl.loops.onpolicy import Collector
+from tdrl.onpolicy import make_policy, next_state_values
+
+
+def space_info(obs_space, act_space, env_id):  # type: ignore[no-untyped-def]
+    return check_spaces(obs_space, act_space, "vpg", env_id, actions="either")
 
 
 class _Env(gym.Env):

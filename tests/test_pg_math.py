@@ -9,19 +9,24 @@ import pytest
 import torch
 
 from tdrl.algos import ppo, vpg
+from tdrl.envs.spaces import check_spaces
 from tdrl.envs.vector import make_vec_env
+from tdrl.loops.onpolicy import Collector
 from tdrl.onpolicy import (
     CategoricalPolicy,
-    Collector,
     GaussianPolicy,
     diag_gaussian_log_prob,
     episode_return,
     gae,
     next_state_values,
     reward_to_go,
-    space_info,
 )
 from test_pg_envs import TwoArmedBandit, register
+
+
+def space_info(obs_space, act_space, env_id):  # type: ignore[no-untyped-def]
+    return check_spaces(obs_space, act_space, "vpg", env_id, actions="either")
+
 
 register()
 

@@ -14,6 +14,7 @@ import tdrl
 from tdrl import checkpoint
 from tdrl.algos import ppo, vpg
 from tdrl.envs import make_env
+from tdrl.envs.spaces import check_spaces
 from tdrl.errors import ConfigError, UserError
 from test_pg_envs import register
 
@@ -67,7 +68,7 @@ def test_ppo_gaussian_learns_continuous_target(tmp_path: Path) -> None:
 
 def _rows(run_dir: Path) -> list[dict[str, str]]:
     with (run_dir / "metrics.csv").open() as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_time", "charts/sps")}
+        return [{k: v for k, v in r.items() if k != "wall_time" and not k.startswith("charts/")}
                 for r in csv.DictReader(f)]
 
 
@@ -146,7 +147,8 @@ def test_presets_load_strictly() -> None:
 
 def test_sgd_step_is_ascent_on_J() -> None:
     """θ_{k+1} = θ_k + α ĝ: one VPG step raises the probability of the better bandit arm."""
-    policy = vpg.make_policy(vpg.space_info(*_spaces(), "bandit"), (), "tanh", ortho_init=False)
+    policy = vpg.make_policy(check_spaces(*_spaces(), "vpg", "bandit", actions="either"), (), "tanh",
+                             ortho_init=False)
     opt = torch.optim.SGD(policy.parameters(), lr=0.1)
     obs, act = torch.ones(2, 1), torch.tensor([0, 1])
     before = policy(obs)[0, 1].exp()

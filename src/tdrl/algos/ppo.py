@@ -12,34 +12,20 @@ Each rollout is reused for `n_epochs` passes of shuffled minibatches (Algorithm 
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 
-from tdrl.envs.vector import make_vec_env
+from tdrl.config import OnPolicyConfig, run_defaults
+from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
-from tdrl.onpolicy import (
-    Collector,
-    FlatParameters,
-    Rollout,
-    SpaceInfo,
-    adam_step,
-    check_onpolicy_settings,
-    deterministic_policy,
-    evaluate_and_log,
-    gae,
-    make_policy,
-    make_value,
-    next_state_values,
-    normalize,
-    rms_from_state,
-    space_info,
-)
+from tdrl.fast import FlatParameters, adam
+from tdrl.fast import step as adam_step
+from tdrl.loops.onpolicy import Rollout, deterministic_policy, rms_from_state, train_onpolicy
+from tdrl.onpolicy import gae, make_policy, make_value, next_state_values, normalize
 from tdrl.run import Run
-from tdrl.utils import flush_denormals, seed_everything
 
 # ---- the math ----------------------------------------------------------------------------
 
@@ -82,25 +68,12 @@ def ppo_loss(cfg: Config, policy: Any, value: torch.nn.Module, obs: torch.Tensor
 
 
 @dataclass(frozen=True)
-class Config:
-    env: str = "CartPole-v1"
-    """Gymnasium id (Discrete or flat Box actions, flat Box observations)."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments for gymnasium.make."""
-    seed: int = 0
-    """Seed of env resets, action sampling, minibatch shuffling and initialisation."""
-    total_steps: int = 1_000_000
-    """Environment steps to train for."""
-    n_steps: int = 2048
-    """Rollout length per sub-env per update (the batch is n_steps × num_envs)."""
+@run_defaults(total_steps=1_000_000, log_every=2_048, checkpoint_every=100_000)
+class Config(OnPolicyConfig):
     batch_size: int = 64
     """Minibatch size of the gradient steps."""
     n_epochs: int = 10
     """Passes over each rollout."""
-    gamma: float = 0.99
-    """Discount γ."""
-    gae_lambda: float = 0.95
-    """λ of GAE (1.0: Monte-Carlo advantages)."""
     clip_range: float = 0.2
     """ε of the clipped surrogate."""
     anneal_clip: bool = False
@@ -111,45 +84,15 @@ class Config:
     """Entropy bonus coefficient c_2."""
     vf_coef: float = 0.5
     """Value loss coefficient c_1."""
-    max_grad_norm: float | None = 0.5
-    """Clip the global gradient norm to this (None: no clipping)."""
     lr: float = 3e-4
     """Adam step size (policy and value share one optimiser)."""
     anneal_lr: bool = False
     """Decay the step size linearly to 0 over training."""
-    normalize_advantage: bool = True
-    """Standardise advantages per minibatch."""
-    normalize_obs: bool = False
-    """Standardise observations with running statistics (stored in checkpoints)."""
-    normalize_reward: bool = False
-    """Divide rewards by the running std of the discounted return."""
-    hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of the (separate) policy and value networks."""
-    activation: Literal["tanh", "relu"] = "tanh"
-    """Hidden activation."""
-    ortho_init: bool = True
-    """Orthogonal initialisation (policy head gain 0.01, value head 1)."""
-    log_std_init: float = 0.0
-    """Initial log σ of the Gaussian policy (Box actions)."""
-    device: str = "cpu"
-    """cpu or auto (= cpu): small MLPs evaluated once per env step gain nothing from a GPU."""
-    num_envs: int = 1
-    """Parallel sub-envs (SAME_STEP autoreset)."""
-    eval_episodes: int = 10
-    """Deterministic-policy episodes per evaluation."""
-    eval_every: int = 0
-    """Evaluate every this many env steps (0: only at the end)."""
-    log_every: int = 2_048
-    """Log metrics every this many env steps (at the next update)."""
-    checkpoint_every: int = 100_000
-    """Checkpoint every this many env steps (0: only at the end)."""
-    threads: int = 1
-    """Torch intra-op threads."""
 
     def __post_init__(self) -> None:
-        check_onpolicy_settings(self)
-        if min(self.n_steps, self.batch_size, self.n_epochs) < 1:
-            raise ConfigError("n_steps, batch_size and n_epochs must be >= 1")
+        super().__post_init__()
+        if min(self.batch_size, self.n_epochs) < 1:
+            raise ConfigError("batch_size and n_epochs must be >= 1; e.g. --batch-size 64")
         if self.batch_size > self.n_steps * self.num_envs:
             raise ConfigError(f"batch_size {self.batch_size} exceeds the rollout "
                               f"n_steps × num_envs = {self.n_steps * self.num_envs}; lower it")
@@ -157,10 +100,6 @@ class Config:
             raise ConfigError("clip_range (and clip_range_vf if set) must be > 0; e.g. 0.2")
         if self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
-        if self.max_grad_norm is not None and self.max_grad_norm <= 0:
-            raise ConfigError("max_grad_norm must be > 0 or null (no clipping)")
-        if self.eval_every < 0:
-            raise ConfigError("eval_every must be >= 0 (0: evaluate at the end only)")
 
 
 # ---- training ----------------------------------------------------------------------------
@@ -203,90 +142,49 @@ def update(cfg: Config, ro: Rollout, policy: Any, value: torch.nn.Module,
     return metrics
 
 
+class PPO:
+    """π_θ and V_φ with one Adam over both (a flat parameter buffer: fewer kernels per step)."""
+
+    def __init__(self, cfg: Config, spaces: Spaces):
+        self.cfg = cfg
+        self.policy = make_policy(spaces, cfg.hidden, cfg.activation, cfg.log_std_init,
+                                  cfg.ortho_init)
+        self.value = make_value(spaces.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init)
+        self.params = FlatParameters([self.policy, self.value])
+        self.opt = adam([self.params.param], cfg.lr, eps=1e-5)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.complete_episodes, self.critic = False, self.value  # GAE over fixed-length rollouts
+
+    def update(self, ro: Rollout, step: int) -> dict[str, torch.Tensor]:
+        # linear annealing factor, 1 → 0, of the rollout that was just collected
+        remaining = 1.0 - (step - ro.rew.numel()) / self.cfg.total_steps
+        if self.cfg.anneal_lr:
+            for group in self.opt.param_groups:
+                group["lr"] = self.cfg.lr * remaining
+        clip = self.cfg.clip_range * remaining if self.cfg.anneal_clip else self.cfg.clip_range
+        metrics = update(self.cfg, ro, self.policy, self.value, self.opt, self.params, clip,
+                         self.generator)
+        return metrics | {"train/lr": torch.tensor(self.opt.param_groups[0]["lr"])}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"policy": self.policy.state_dict(), "value": self.value.state_dict(),
+                "opt": self.opt.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.value.load_state_dict(state["value"])
+        self.opt.load_state_dict(self.params.optimizer_state(state["opt"]))
+
+
 def train(cfg: Config, run: Run) -> dict[str, Any]:
-    with flush_denormals():  # Adam's second moments decay into slow denormal floats
-        return _train(cfg, run)
-
-
-def _train(cfg: Config, run: Run) -> dict[str, Any]:
-    seed_everything(cfg.seed)
-    envs = make_vec_env(cfg.env, cfg.num_envs, cfg.env_kwargs)
-    info = space_info(envs.single_observation_space, envs.single_action_space, cfg.env)
-    policy = make_policy(info, cfg.hidden, cfg.activation, cfg.log_std_init, cfg.ortho_init)
-    value = make_value(info.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init)
-    # one flat tensor and a fused step: a few kernels per update instead of a few per tensor
-    params = FlatParameters([policy, value])
-    opt = torch.optim.Adam([params.param], lr=cfg.lr, eps=1e-5, fused=True)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    collector = Collector(envs, info, cfg.seed, cfg.normalize_obs, cfg.normalize_reward, cfg.gamma)
-
-    step, iteration = run.start_step, 0
-    if run.resume_state is not None:
-        s = run.resume_state
-        policy.load_state_dict(s["policy"])
-        value.load_state_dict(s["value"])
-        opt.load_state_dict(params.optimizer_state(s["opt"]))
-        gen.set_state(s["generator"])
-        collector.load_state_dict(s["collector"])
-        iteration = s["iteration"]
-
-    def state() -> dict[str, Any]:
-        return {"policy": policy.state_dict(), "value": value.state_dict(),
-                "opt": opt.state_dict(), "generator": gen.get_state(),
-                "collector": collector.state_dict(), "iteration": iteration,
-                "space": info._asdict()}
-
-    # a resumed run starts fresh episodes: weights, optimiser, normalisers and RNG continue,
-    # the envs' mid-episode states (not storable) do not
-    collector.reset(iteration)
-    progress = run.progress(cfg.total_steps, "ppo")
-    last_log = last_ckpt = last_eval = step
-    returns: list[float] = []
-    lengths: list[int] = []
-    t0, steps0 = time.perf_counter(), step
-    while step < cfg.total_steps:
-        remaining = 1.0 - step / cfg.total_steps  # linear annealing factor, 1 → 0
-        if cfg.anneal_lr:
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr * remaining
-        clip = cfg.clip_range * remaining if cfg.anneal_clip else cfg.clip_range
-        ro = collector.collect(policy, value, cfg.n_steps, gen, complete_episodes=False)
-        step += ro.rew.numel()
-        iteration += 1
-        metrics = update(cfg, ro, policy, value, opt, params, clip, gen)
-        for ret, length in collector.pop_episodes():
-            returns.append(ret)
-            lengths.append(length)
-        if step - last_log >= cfg.log_every or step >= cfg.total_steps:
-            last_log = step
-            if returns:
-                metrics["train/episode_return"] = torch.tensor(returns).mean()
-                metrics["train/episode_length"] = torch.tensor(lengths, dtype=torch.float).mean()
-                returns, lengths = [], []
-            metrics["train/lr"] = opt.param_groups[0]["lr"]
-            metrics["charts/sps"] = (step - steps0) / (time.perf_counter() - t0)
-            run.log(step, metrics)
-        if cfg.eval_every and step - last_eval >= cfg.eval_every and step < cfg.total_steps:
-            last_eval = step
-            evaluate_and_log(cfg, run, step, policy, info, collector)
-        progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
-        if cfg.checkpoint_every and step - last_ckpt >= cfg.checkpoint_every:
-            last_ckpt = step
-            run.save_checkpoint(step, state())
-    progress.close()
-    envs.close()
-    run.save_checkpoint(step, state())
-    summary: dict[str, Any] = {"updates": iteration,
-                               "train_return": run.last_logged.get("train/episode_return")}
-    return summary | evaluate_and_log(cfg, run, step, policy, info, collector)
-
+    return train_onpolicy(cfg, run, lambda spaces: PPO(cfg, spaces), "ppo")
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """Deterministic policy (argmax / clipped mean) from a ppo checkpoint."""
     cfg, s = payload["config"], payload["state"]
-    info = SpaceInfo(**s["space"])
+    info = Spaces.from_state(s["spaces"])
     policy = make_policy(info, tuple(cfg["hidden"]), cfg["activation"], cfg["log_std_init"],
                          ortho_init=False)
-    policy.load_state_dict(s["policy"])
+    policy.load_state_dict(s["agent"]["policy"])
     return deterministic_policy(policy, info, rms_from_state(s["collector"]["obs_rms"]))

@@ -82,7 +82,8 @@ def check_spaces(obs_space: gym.Space, act_space: gym.Space, algo: str, env_id: 
         raise UserError(f"'{env_id}' has action space {act_space}; {algo} supports Discrete and "
                         f"flat Box actions: use dqn or sac for others")
     if not isinstance(obs_space, gym.spaces.Box):
-        raise UserError(f"{algo} needs Box observations; '{env_id}' has {obs_space}: flatten "
+        kind = "flat Box" if observations == "vector" else "Box"
+        raise UserError(f"{algo} needs {kind} observations; '{env_id}' has {obs_space}: flatten "
                         f"them with gymnasium.wrappers.FlattenObservation")
     if observations == "vector" and len(obs_space.shape) != 1:
         raise UserError(f"{algo} needs flat Box (vector) observations; '{env_id}' has "
