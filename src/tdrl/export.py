@@ -51,10 +51,12 @@ def _dqn_parts() -> Any:
 
 
 def _onpolicy_parts() -> Any:
-    """(SpaceInfo, make_policy, rms_from_state) of VPG / PPO."""
-    from tdrl.onpolicy import SpaceInfo, make_policy, rms_from_state
+    """(Spaces, make_policy, rms_from_state) of VPG / PPO."""
+    from tdrl.envs.spaces import Spaces
+    from tdrl.loops.onpolicy import rms_from_state
+    from tdrl.onpolicy import make_policy
 
-    return SpaceInfo, make_policy, rms_from_state
+    return Spaces, make_policy, rms_from_state
 
 
 # ---- pre- and post-processing as modules, so they are part of the graph ------------------
@@ -158,17 +160,17 @@ def _dqn(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
 
 
 def _onpolicy(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
-    space_info, make_policy, rms_from_state = _onpolicy_parts()
+    spaces_cls, make_policy, rms_from_state = _onpolicy_parts()
     cfg, s = payload["config"], payload["state"]
-    info = space_info(**s["space"])
-    policy = make_policy(info, tuple(cfg["hidden"]), cfg["activation"], cfg["log_std_init"],
+    spaces = spaces_cls.from_state(s["spaces"])
+    policy = make_policy(spaces, tuple(cfg["hidden"]), cfg["activation"], cfg["log_std_init"],
                          ortho_init=False)
-    policy.load_state_dict(s["policy"])
+    policy.load_state_dict(s["agent"]["policy"])
     rms = rms_from_state(s["collector"]["obs_rms"])
     normalize = NormalizeObs(rms.mean, rms.var) if rms is not None else None
     model = ExportedPolicy(_Call(policy, "mode"), normalize=normalize,
-                           clip=None if info.discrete else (info.low, info.high))
-    return model, torch.zeros((2, info.obs_dim), dtype=torch.float32)
+                           clip=None if spaces.discrete else (spaces.act_low, spaces.act_high))
+    return model, torch.zeros((2, *spaces.obs_shape), dtype=torch.float32)
 
 
 BUILDERS: dict[str, Callable[[dict[str, Any]], tuple[nn.Module, torch.Tensor]]] = {
