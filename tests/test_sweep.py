@@ -16,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -183,3 +184,24 @@ def test_killed_driver_is_finished_by_resume(ray_address: str, tmp_path: Path,
         assert after[k]["attempts"] == 1
         assert sorted((out / "runs" / k / "checkpoints").iterdir())[-1].stat().st_mtime_ns == stamps[k]
     assert "4 of 4 trials finished" in capsys.readouterr().out
+
+
+def test_parallel_grasp_collection_equals_serial(ray_address: str) -> None:
+    pytest.importorskip("pybullet")
+    from tdrl.envs.grasp.collect import collect_demonstrations
+
+    # DART noise on, so each episode's own noise stream is exercised too
+    kwargs = {"episodes": 3, "seed": 5, "noise": 0.1, "num_points": 64, "progress": False}
+    serial = collect_demonstrations(**kwargs)
+    parallel = collect_demonstrations(**kwargs, workers=2)
+    assert serial.keys() == parallel.keys()
+    for key in serial:
+        assert serial[key].dtype == parallel[key].dtype, key
+        assert np.array_equal(serial[key], parallel[key]), key
+    assert len(serial["episode_start"]) == 3 and serial["act"].std() > 0
+
+
+def test_grasp_workers_flag_is_checked(capsys: pytest.CaptureFixture) -> None:
+    pytest.importorskip("pybullet")
+    assert main(["grasp", "collect", "--episodes", "1", "--out", "d.npz", "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err

@@ -81,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     collect.add_argument("--gripper-points", action="store_true",
                          help="observe the gripper's control points too")
     collect.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    collect.add_argument("--workers", type=int, default=1, metavar="N",
+                         help="run episodes on N Ray workers (same dataset for any N; needs the "
+                         "sweep extra)")
     _scenario_arguments(collect)
     bench = sub.add_parser("bench", help="time env steps and resets under random actions",
                            formatter_class=_DefaultsFormatter)
@@ -211,10 +214,15 @@ def _collect(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
     from tdrl.envs.grasp.collect import collect_demonstrations, save_demonstrations
 
     plain = {"num_points": args.num_points, "include_gripper_points": args.gripper_points}
+    if args.workers < 1:
+        return _user_error(f"--workers must be at least 1, got {args.workers}")
+    if args.workers > 1 and not (env_kwargs == plain and args.replan == "always"):
+        return _user_error("--workers > 1 collects with the default env and expert only; "
+                           "drop --workers or the env/expert options")
     if env_kwargs == plain and args.replan == "always":
         data = collect_demonstrations(args.episodes, args.split, args.seed, args.noise,
                                       args.num_points, args.gripper_points,
-                                      progress=not args.json)
+                                      progress=not args.json, workers=args.workers)
     else:  # moving objects, the user's objects or the open-loop expert
         from tdrl.envs.grasp.collect_options import collect_with_options
         from tdrl.envs.grasp.expert import ExpertConfig

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,28 +39,27 @@ STEP_KEYS = ("points", "next_points", "time_left", "next_time_left", "act", "rew
 
 def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, noise: float = 0.0,
                            num_points: int = 1024, gripper_points: bool = False,
-                           progress: bool = True) -> dict[str, np.ndarray]:
-    """Roll out the expert `episodes` times (episode i: reset(seed=seed + i)) and stack the steps."""
-    from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
-    from tdrl.envs.grasp.expert import DartNoise, GraspExpert
-    from tdrl.grasp_data import GraspReplay, rollout
+                           progress: bool = True, workers: int = 1) -> dict[str, np.ndarray]:
+    """Roll out the expert `episodes` times (episode i: reset(seed=seed + i)) and stack the steps.
+
+    Episode i draws its DART noise from its own generator (seeded by (seed, i)) and resets the
+    env with seed + i, so `workers > 1` (Ray tasks, each with its own env) returns exactly the
+    dataset that one process would.
+    """
+    from tdrl.grasp_data import GraspReplay
     from tdrl.logger import Progress
 
-    env = PandaGraspEnv(split=split, num_points=num_points, include_gripper_points=gripper_points)
-    expert, dart = GraspExpert(env), DartNoise(sigma=noise)
-    rng = np.random.default_rng(seed)
-    replay = GraspReplay(episodes * (env.config.horizon + 1), num_points, gripper_points, seed)
+    horizon = _horizon()
+    replay = GraspReplay(episodes * (horizon + 1), num_points, gripper_points, seed)
     starts, lengths, successes = [], [], []
     bar = Progress(episodes, f"collect {split}", enabled=progress)
-    for i in range(episodes):
+    for ep in _episodes(episodes, split, seed, noise, num_points, gripper_points, workers):
         starts.append(len(replay))
-        ep = rollout(env, expert, seed + i, rng, None, dart, label=True, hindsight=False)
         replay.add_episode(ep)
         lengths.append(len(ep))
         successes.append(ep.success)
-        bar.update(i + 1, success=float(np.mean(successes)))
+        bar.update(len(lengths), success=float(np.mean(successes)))
     bar.close()
-    env.close()
     state = replay.state_dict()
     data = {k: state[k].numpy() for k in STEP_KEYS}
     data |= {"episode_start": np.asarray(starts, np.int64),
@@ -67,6 +67,63 @@ def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, n
              "episode_seed": seed + np.arange(episodes, dtype=np.int64),
              "episode_success": np.asarray(successes, bool), "format": np.asarray(FORMAT)}
     return data
+
+
+def _horizon() -> int:
+    from tdrl.envs.grasp.env import GraspConfig  # imports pybullet: only when used
+
+    return GraspConfig().horizon
+
+
+def rollouts(indices: Iterable[int], split: str, seed: int, noise: float, num_points: int,
+             gripper_points: bool) -> Iterator[Any]:
+    """Expert episodes `indices` in order, in one env, each yielded as it ends."""
+    from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
+    from tdrl.envs.grasp.expert import DartNoise, GraspExpert
+    from tdrl.grasp_data import rollout
+
+    env = PandaGraspEnv(split=split, num_points=num_points, include_gripper_points=gripper_points)
+    expert, dart = GraspExpert(env), DartNoise(sigma=noise)
+    try:
+        for i in indices:
+            rng = np.random.default_rng([seed, i])  # per episode: the same noise on any worker
+            yield rollout(env, expert, seed + i, rng, None, dart, label=True, hindsight=False)
+    finally:
+        env.close()
+
+
+def collect_episodes(indices: list[int], split: str, seed: int, noise: float, num_points: int,
+                     gripper_points: bool) -> list[Any]:
+    """What one Ray worker runs: the episodes `indices`, as a list."""
+    return list(rollouts(indices, split, seed, noise, num_points, gripper_points))
+
+
+def _episodes(episodes: int, split: str, seed: int, noise: float, num_points: int,
+              gripper_points: bool, workers: int) -> Iterator[Any]:
+    """Episodes 0..episodes-1 in order: in this process, or in chunks on `workers` Ray tasks."""
+    args = (split, seed, noise, num_points, gripper_points)
+    if workers <= 1:
+        yield from rollouts(range(episodes), *args)
+        return
+    try:
+        import ray
+    except ModuleNotFoundError as e:
+        raise UserError("--workers > 1 runs episodes on Ray; install it with "
+                        "pip install 'tdrl[sweep]' or pass --workers 1") from e
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1)(collect_episodes)
+        # small chunks keep every worker busy to the end; results are consumed in episode order
+        size = max(1, episodes // (4 * workers))
+        chunks = [list(range(i, min(i + size, episodes))) for i in range(0, episodes, size)]
+        pending = [task.remote(chunk, *args) for chunk in chunks]
+        for ref in pending:
+            yield from ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def save_demonstrations(path: Path, data: dict[str, np.ndarray]) -> Path:
