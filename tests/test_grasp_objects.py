@@ -109,6 +109,21 @@ def test_urdf_meshes_in_the_same_folder_are_not_objects_of_their_own(tmp_path: P
     assert [s.name for s in load_user_objects(tmp_path, report=lambda _m: None)] == ["block"]
 
 
+def test_a_mesh_that_crashes_vhacd_still_loads_with_its_convex_hull(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from tdrl.envs.grasp import user_objects
+
+    # V-HACD segfaults on some meshes (pybullet_data's random_urdfs/001/001.obj): simulate it
+    monkeypatch.setattr(user_objects, "_VHACD", "import os; os.abort()")
+    monkeypatch.setattr(user_objects, "_cache_dir", lambda digest: tmp_path / "cache")
+    (tmp_path / "cache").mkdir()
+    write_box(tmp_path / "brick.obj", (0.05, 0.03, 0.02))
+    lines: list[str] = []
+    (spec,) = load_user_objects(tmp_path / "brick.obj", report=lines.append)
+    assert "convex hull (V-HACD failed (exit -6))" in lines[0]
+    assert 'filename="' + str(tmp_path / "cache" / "visual.obj") in Path(spec.urdf).read_text()
+
+
 def test_env_grasps_the_users_objects_at_their_scale(objects_dir: Path) -> None:
     env = PandaGraspEnv(num_points=64, objects=str(objects_dir))
     try:

@@ -19,13 +19,13 @@ one warning line on stderr and the others still load; if none loads, `UserError`
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import hashlib
 import os
+import subprocess
 import sys
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -140,14 +140,25 @@ def _load_one(file: Path) -> tuple[ObjectSpec, str]:
         raise _Refused(f"'{suffix or file.name}' is neither .urdf nor .obj")
     if suffix == ".obj":
         vertices, faces = _read_obj(file)
+        # the true size, without PyBullet's collision margins
+        extent, scale = _fit(vertices.max(axis=0) - vertices.min(axis=0))
         urdf, collision = _write_urdf(file, vertices, faces)
         done = f"wrote {urdf} (collision: {collision})"
         _measure(urdf)  # PyBullet must accept it
-        lo, hi = vertices.min(axis=0), vertices.max(axis=0)  # the true size, without margins
     else:
         urdf, done = file.resolve(), "URDF as given"
         lo, hi = _measure(urdf)
-    extent = hi - lo
+        extent, scale = _fit(hi - lo)
+    narrow = float(min(extent[0], extent[1]))
+    size = " × ".join(f"{100 * scale * e:.1f}" for e in extent)
+    fit = (f"scaled ×{scale:.3g} so its narrowest horizontal side ({100 * narrow:.1f} cm) is "
+           f"{100 * scale * narrow:.1f} cm" if scale < 1.0 else "kept at scale 1")
+    return ObjectSpec(file.stem, str(urdf), (scale, scale)), f"{done}; {fit}; {size} cm"
+
+
+def _fit(extent: np.ndarray) -> tuple[np.ndarray, float]:
+    """The bounding box (3,) and the scale that fits its narrower horizontal side to the
+    gripper; `_Refused` if the object is flat or too large."""
     narrow = float(min(extent[0], extent[1]))
     if narrow <= 1e-4 or extent[2] <= 1e-4:
         raise _Refused(f"it is flat ({100 * extent[0]:.1f} × {100 * extent[1]:.1f} × "
@@ -157,10 +168,7 @@ def _load_one(file: Path) -> tuple[ObjectSpec, str]:
         raise _Refused(f"too large to grasp: its narrowest horizontal side is {narrow:.2f} m, "
                        f"which would need shrinking {1 / scale:.0f}× (at most "
                        f"{MAX_SHRINK:.0f}×); give the mesh in metres")
-    size = " × ".join(f"{100 * scale * e:.1f}" for e in extent)
-    fit = (f"scaled ×{scale:.3g} so its narrowest horizontal side ({100 * narrow:.1f} cm) is "
-           f"{100 * scale * narrow:.1f} cm" if scale < 1.0 else "kept at scale 1")
-    return ObjectSpec(file.stem, str(urdf), (scale, scale)), f"{done}; {fit}; {size} cm"
+    return extent, scale
 
 
 def _read_obj(file: Path) -> tuple[np.ndarray, int]:
@@ -192,43 +200,46 @@ def _cache_dir(digest: str) -> Path:
     return folder
 
 
-@contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
-    """Silence file descriptor 1: V-HACD prints its usage text there from C++, which would
-    corrupt ``--json`` output."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+# V-HACD runs in a child process: it prints its usage text on stdout from C++ (which would
+# corrupt ``--json`` output) and crashes outright on some meshes (seen on pybullet_data's
+# random_urdfs/001/001.obj), which must cost a warning, not the caller's process
+_VHACD = ("import sys, pybullet as pb; pb.connect(pb.DIRECT); "
+          "pb.vhacd(sys.argv[1], sys.argv[2], sys.argv[3], resolution=100000)")
 
 
 def _write_urdf(mesh: Path, vertices: np.ndarray, faces: int) -> tuple[Path, str]:
     """A URDF (cached by the mesh's content) for a bare mesh; and what its collision shape is."""
-    digest = hashlib.sha1(mesh.read_bytes()).hexdigest()[:16]
-    folder = _cache_dir(digest)
+    body = mesh.read_bytes()
+    folder = _cache_dir(hashlib.sha1(body).hexdigest()[:16])
     urdf = folder / f"{mesh.stem}.urdf"
-    collision = folder / "collision.obj"
-    if not collision.exists() and faces <= _MAX_VHACD_FACES:
+    # the mesh without its material library: a missing .mtl makes PyBullet print on stdout at
+    # every load; the URDF gives the colour instead
+    visual = folder / "visual.obj"
+    lines = body.decode("utf-8").splitlines(keepends=True)
+    _atomic_write(visual, "".join(x for x in lines if not x.startswith(("mtllib", "usemtl"))))
+    collision, failure = folder / "collision.obj", folder / "collision.failed"
+    failed = failure.read_text() if failure.exists() else ""
+    if not collision.exists() and not failed and faces <= _MAX_VHACD_FACES:
         tmp = folder / f"collision.{os.getpid()}.obj"
-        client = pb.connect(pb.DIRECT)
         try:
-            with _quiet_stdout():
-                pb.vhacd(str(mesh), str(tmp), str(folder / "vhacd.log"), resolution=100_000,
-                         physicsClientId=client)
-        finally:
-            pb.disconnect(physicsClientId=client)
-        if tmp.exists() and tmp.stat().st_size > 0:
+            done = subprocess.run([sys.executable, "-c", _VHACD, str(visual), str(tmp),
+                                   str(folder / "vhacd.log")], capture_output=True, timeout=300,
+                                  check=False)
+            failed = f"V-HACD failed (exit {done.returncode})" if done.returncode else ""
+        except subprocess.TimeoutExpired:
+            failed = "V-HACD took over 300 s"
+        if not failed and tmp.exists() and tmp.stat().st_size > 0:
             os.replace(tmp, collision)  # atomic: parallel workers never read half a file
+        elif failed:
+            _atomic_write(failure, failed)  # the next load need not crash it again
+        tmp.unlink(missing_ok=True)
+    elif faces > _MAX_VHACD_FACES:
+        failed = f"{faces} faces, too many for V-HACD"
     if collision.exists():
         parts = sum(1 for line in collision.read_text().splitlines() if line.startswith("o "))
         collision_mesh, what = collision, f"{max(parts, 1)} convex part(s) by V-HACD"
     else:
-        collision_mesh, what = mesh.resolve(), "the mesh's convex hull"
+        collision_mesh, what = visual, f"the mesh's convex hull ({failed or 'no V-HACD'})"
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     size, centre = hi - lo, (lo + hi) / 2
     # a solid box's inertia, I_xx = m (y² + z²) / 12, for the bounding box
@@ -245,7 +256,7 @@ def _write_urdf(mesh: Path, vertices: np.ndarray, faces: int) -> tuple[Path, str
       <inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{iyy:.6g}" iyz="0" izz="{izz:.6g}"/>
     </inertial>
     <visual>
-      <geometry><mesh filename="{mesh.resolve()}" scale="1 1 1"/></geometry>
+      <geometry><mesh filename="{visual}" scale="1 1 1"/></geometry>
       <material name="user"><color rgba="0.85 0.35 0.2 1"/></material>
     </visual>
     <collision>
@@ -254,11 +265,16 @@ def _write_urdf(mesh: Path, vertices: np.ndarray, faces: int) -> tuple[Path, str
   </link>
 </robot>
 """
-    fd, tmp_urdf = tempfile.mkstemp(dir=folder, suffix=".urdf")
+    _atomic_write(urdf, text)
+    return urdf, what
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write via a temp file and a rename: parallel workers never read half a file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
     with os.fdopen(fd, "w") as f:
         f.write(text)
-    os.replace(tmp_urdf, urdf)
-    return urdf, what
+    os.replace(tmp, path)
 
 
 def _measure(urdf: Path) -> tuple[np.ndarray, np.ndarray]:
