@@ -6,6 +6,7 @@
   brick, jenga block, domino, mug), each scaled to fit the Panda's 8 cm opening.
 
 The random objects average ≈ 8×11×8 cm at scale 1; scaled by 0.5–0.6 most fit the gripper.
+The user's own objects (``objects=PATH``) replace a split's: see `user_objects`.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class ObjectSpec:
     name: str
     """Short unique name, e.g. ``random_042`` or ``duck``."""
     urdf: str
-    """Path relative to `pybullet_data.getDataPath()`."""
+    """Path relative to `pybullet_data.getDataPath()`, or absolute (the user's objects)."""
     scale: tuple[float, float]
     """Range of the uniform `globalScaling` drawn at each reset."""
     upright_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
