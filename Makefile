@@ -25,11 +25,14 @@ DEMO   := runs/demo
 TDRL   := $(VENV)/bin/tdrl
 
 # a tour of the product in about a minute: the lecture's grid world solved exactly, DQN trained
-# on CartPole to a return of 500 with its learning curve, a video of the shipped grasping policy
+# on CartPole to a return of 500 with its learning curve, a video of the shipped grasping policy.
+# DQN runs the first 40k steps of the preset's 50k (ε still reaches its floor at 8k steps):
+# every seed of benchmarks/results/dqn/cartpole_preset_solved.json evaluates 500 by then.
 demo: $(STAMP)
 	@rm -rf $(DEMO)
 	$(TDRL) train q_iteration --env tdrl/GridWorld-v0 --quiet --run-dir $(DEMO)/gridworld
-	$(TDRL) train dqn --env CartPole-v1 --seed 0 --quiet --run-dir $(DEMO)/dqn-cartpole
+	$(TDRL) train dqn --env CartPole-v1 --seed 0 --total-steps 40000 --exploration-fraction 0.2 \
+	    --quiet --run-dir $(DEMO)/dqn-cartpole
 	$(TDRL) eval $(DEMO)/dqn-cartpole --checkpoint $(DEMO)/dqn-cartpole/checkpoints/best.pt --episodes 10
 	$(TDRL) plot $(DEMO)/dqn-cartpole --metric eval/return_mean --out $(DEMO)/dqn-cartpole/learning_curve.png
 	$(TDRL) eval pretrained/ga_ddpg --episodes 1 --video $(DEMO)/grasp-video
