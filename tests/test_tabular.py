@@ -59,7 +59,7 @@ def test_grid_layout_matches_the_lecture():
     # entering R:1 from the left pays 1; nothing else pays
     assert model.r[env.index(3, 5), RIGHT] == 1.0
     assert model.r.sum() == 4.0
-    assert np.allclose(model.P.sum(axis=2), 1.0)
+    assert np.allclose(model.P.dense().sum(axis=2), 1.0)
 
 
 def test_residual_contracts_by_gamma(grid_solution):
@@ -94,7 +94,7 @@ def test_frozenlake_slippery_value_matches_linear_solve():
     Q, _ = q_iteration(model, gamma, tol=1e-12)
     pi = greedy_policy(Q)
     states = np.arange(len(pi))
-    P_pi = model.P[states, pi] * ~model.terminal[None, :]  # nothing is earned after the end
+    P_pi = model.P.dense()[states, pi] * ~model.terminal[None, :]  # nothing is earned after the end
     r_pi = model.r[states, pi]
     V_ref = np.linalg.solve(np.eye(len(pi)) - gamma * P_pi, r_pi)
     V_ref[model.terminal] = 0.0
@@ -113,7 +113,7 @@ def test_taxi_model_is_solvable():
     model = tabular_model(env)
     Q, residuals = q_iteration(model, gamma=0.99, tol=1e-9)
     assert residuals[-1] < 1e-9
-    assert (model.P - model.P_cont).max() == 1.0  # the drop-off transition ends the episode
+    assert (model.P.dense() - model.P_cont.dense()).max() == 1.0  # the drop-off transition ends the episode
     result = tdrl.evaluation.evaluate_policy(env, lambda s: int(Q[s].argmax()), episodes=5)
     assert result["return_mean"] > 0  # every episode delivers the passenger (+20, −1 per move)
     # per episode: −1 for each of the length − 1 moves, +20 for the drop-off
@@ -173,7 +173,7 @@ def test_q_iteration_train_writes_pictures_and_solves_grid():
 
 def test_slippery_grid_rows_are_distributions():
     env = GridWorld(slip=0.3)
-    assert np.allclose(env.model().P.sum(axis=2), 1.0)
+    assert np.allclose(env.model().P.dense().sum(axis=2), 1.0)
     Q, _ = q_iteration(env.model(), GAMMA)
     assert Q[env.index(0, 0)].max() < GAMMA**8  # slipping can only cost value
 

@@ -14,6 +14,7 @@ matplotlib.use("Agg")  # headless: files, never windows
 import matplotlib.pyplot as plt
 import numpy as np
 
+from tdrl.envs.model import Transitions
 from tdrl.errors import UserError
 
 ARROWS = "←↓→↑"  # Gymnasium toy-text action order: left, down, right, up
@@ -96,25 +97,38 @@ def draw_learning_curves(ax: Any, run_dirs: list[Path], metric: str | None = Non
     return str(chosen)
 
 
-def goal_cells(P: np.ndarray, r: np.ndarray, terminal: np.ndarray) -> np.ndarray:
+def goal_cells(P: Transitions | np.ndarray, r: np.ndarray, terminal: np.ndarray) -> np.ndarray:
     """Terminal states that pay on entry (a goal, not a hole): every (s, a) that can enter one
     has r(s, a) > 0. Exact for deterministic moves; with slip, a hole is also entered from cells
-    that cannot reach the goal, and those pay nothing."""
-    enters = (P > 0) & ~terminal[:, None, None]  # (S, A, S'): non-terminal s, a can reach s'
-    pays = r[:, :, None] > 0
-    reached = enters.any(axis=(0, 1))
-    return terminal & reached & ~(enters & ~pays).any(axis=(0, 1))
+    that cannot reach the goal, and those pay nothing. P is a model's successor lists (a dense
+    (S, A, S') array is converted)."""
+    if isinstance(P, np.ndarray):
+        P = Transitions.from_dense(P)
+    enters = (P.prob > 0) & ~terminal[None, :, None]  # (K, S, A): non-terminal s, a reaches s'_k
+    reached = np.bincount(P.next_state[enters], minlength=P.n_next) > 0
+    unpaid = np.bincount(P.next_state[enters & (r[None] <= 0)], minlength=P.n_next) > 0
+    return terminal & reached & ~unpaid
 
 
 def _terminal_label(s: int, goal: np.ndarray | None) -> str:
     return "goal" if goal is not None and goal[s] else "end"
 
 
+FULL_PICTURE_SIDE = 32  # larger grids: heat map, arrows on a sub-grid, no numbers
+
+
 def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
                            terminal: np.ndarray, out: Path, title: str,
                            goal: np.ndarray | None = None) -> Path:
     """V* as a heat map with the greedy action drawn as an arrow in every non-terminal cell;
-    terminal cells read "goal" where `goal` marks them (see `goal_cells`), else "end"."""
+    terminal cells read "goal" where `goal` marks them (see `goal_cells`), else "end".
+
+    A grid with a side over FULL_PICTURE_SIDE cells is drawn at a fixed size instead: every
+    value in the heat map, the policy only at every k-th cell (one quiver call) and no numbers,
+    so that a 1000 × 1000 grid is one picture of a few seconds, not 10⁶ arrows; the title
+    says which cells carry arrows."""
+    if max(shape) > FULL_PICTURE_SIDE:
+        return _plot_large_grid(values, policy, shape, terminal, out, title)
     v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
     width = max(4.5, 1.6 + 0.7 * shape[1])  # a 4-column grid still has room for its title
     fig, ax = plt.subplots(figsize=(width, 1.4 + 0.7 * shape[0]))
@@ -139,6 +153,40 @@ def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[
     # wrapped to the figure's width (≈ 9 characters per inch at the default size) so that a
     # narrow grid's title is not cut off at the edges
     ax.set_title("\n".join(textwrap.wrap(title, width=int(7 * width))), fontsize=10)
+    fig.colorbar(im, ax=ax, fraction=0.03, label="V*(s) = max_a Q*(s, a)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+def _plot_large_grid(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
+                     terminal: np.ndarray, out: Path, title: str) -> Path:
+    n_rows, n_cols = shape
+    stride = -(-max(shape) // FULL_PICTURE_SIDE)  # ceil: at most FULL_PICTURE_SIDE arrows a side
+    v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
+    width = 8.0
+    fig, ax = plt.subplots(figsize=(width, float(np.clip(8.0 * n_rows / n_cols, 3.0, 12.0))))
+    cmap = plt.get_cmap("viridis").with_extremes(bad="#444444")
+    im = ax.imshow(v, cmap=cmap, interpolation="nearest")
+    rows, cols = np.mgrid[stride // 2:n_rows:stride, stride // 2:n_cols:stride]
+    s = (rows * n_cols + cols).ravel()
+    s = s[~terminal[s]]
+    # screen directions (quiver's y points up even though the image's row axis points down)
+    u = np.array([-1.0, 0.0, 1.0, 0.0])[policy[s]]
+    w = np.array([0.0, -1.0, 0.0, 1.0])[policy[s]]
+    ax.quiver(s % n_cols, s // n_cols, u, w, color="w", pivot="mid", scale=1.4 * FULL_PICTURE_SIDE,
+              width=0.003)
+    ends = np.flatnonzero(terminal)
+    if 0 < len(ends) <= 100:  # a one-cell goal is invisible among 10⁶ cells: ring it
+        ax.scatter(ends % n_cols, ends // n_cols, s=60, facecolors="none", edgecolors="r",
+                   label="terminal")
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel("column")
+    ax.set_ylabel("row")
+    note = f"(arrows every {stride} cells)" if stride > 1 else ""
+    ax.set_title("\n".join(textwrap.wrap(f"{title} {note}".strip(), width=int(7 * width))),
+                 fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.03, label="V*(s) = max_a Q*(s, a)")
     fig.tight_layout()
     fig.savefig(out, dpi=120)

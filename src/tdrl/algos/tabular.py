@@ -20,7 +20,7 @@ from tdrl.envs import make_env
 from tdrl.envs.model import TabularModel, grid_shape, tabular_model
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
-from tdrl.plotting import goal_cells, grid_table, plot_values_and_policy
+from tdrl.plotting import FULL_PICTURE_SIDE, goal_cells, grid_table, plot_values_and_policy
 from tdrl.run import Every, Run
 from tdrl.utils import linear_schedule, rng_state, seed_everything, set_rng_state
 
@@ -31,10 +31,11 @@ def bellman_backup(Q: np.ndarray, model: TabularModel, gamma: float) -> np.ndarr
     """One sweep of Q-iteration over all (s, a) at once: r + γ Σ_s' P(s'|s,a)(1 − d) max_a' Q.
 
     `P_cont` is P with the transitions that end the episode removed: after them nothing more is
-    earned, which is the lecture's (1 − d) factor.
+    earned, which is the lecture's (1 − d) factor. It is sparse (successor lists), so the sum
+    over s' only visits the few s' that (s, a) can reach.
     """
     V = Q.max(axis=1)  # (S',) max_a' Q_k(s', a')
-    return model.r + gamma * model.P_cont @ V  # (S, A) = (S, A) + (S, A, S') @ (S',)
+    return model.r + gamma * (model.P_cont @ V)  # (S, A) = (S, A) + Σ_s' P_cont(s'|s, a) V(s')
 
 
 def q_iteration_sweeps(model: TabularModel, gamma: float, tol: float, Q: np.ndarray
@@ -273,12 +274,17 @@ def _report(cfg: Any, run: Run, env: Any, model: TabularModel | None, Q: np.ndar
     out: dict[str, Any] = {}
     shape = grid_shape(env)
     if shape is not None and shape[0] * shape[1] == len(Q):
-        print(f"{title} on {cfg.env} (γ={cfg.gamma}): V*(s) and greedy policy a*(s)")
-        goal = goal_cells(model.P, model.r, terminal) if model is not None else None
-        print(grid_table(V, policy, shape, terminal, goal))
+        picture_title = f"{title}: V* and greedy policy, {cfg.env}, γ={cfg.gamma}"
+        if max(shape) <= FULL_PICTURE_SIDE:
+            print(f"{title} on {cfg.env} (γ={cfg.gamma}): V*(s) and greedy policy a*(s)")
+            goal = goal_cells(model.P, model.r, terminal) if model is not None else None
+            print(grid_table(V, policy, shape, terminal, goal))
+        else:  # a table of 10⁶ cells is no use on a terminal; the picture shows them all
+            goal = None
+            print(f"{title} on {cfg.env}: {shape[0]} × {shape[1]} grid, too large for the value "
+                  f"table; values_policy.png draws V* with arrows on a sub-grid")
         out["picture"] = str(plot_values_and_policy(
-            V, policy, shape, terminal, run.dir / "values_policy.png",
-            f"{title}: V* and greedy policy, {cfg.env}, γ={cfg.gamma}", goal))
+            V, policy, shape, terminal, run.dir / "values_policy.png", picture_title, goal))
     if cfg.eval_episodes:
         result = evaluate_policy(env, table_policy(Q), cfg.eval_episodes, seed=cfg.seed)
         run.log(step, {"eval/return_mean": result["return_mean"],

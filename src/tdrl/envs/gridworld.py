@@ -7,8 +7,9 @@ it is. Entering the goal pays 1 and ends the episode; every other transition pay
 top-left corner). With `slip > 0` the intended move is replaced, with that probability, by one
 of the four moves chosen uniformly (so the intended one can still happen by chance).
 
-The environment exposes its model (`model()`): P[s, a, s'], r[s, a] and the terminal mask, so
-dynamic programming can solve it exactly.
+The environment exposes its model (`model()`): P(s'|s, a) as successor lists, r[s, a] and the
+terminal mask, so dynamic programming can solve it exactly. The model is built on the first
+`model()` call, vectorised over all cells, so making a 10⁶-cell grid to step through stays cheap.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from tdrl.envs.model import TabularModel
+from tdrl.envs.model import TabularModel, Transitions
 
 MOVES = ((0, -1), (1, 0), (0, 1), (-1, 0))  # (d_row, d_col) for left, down, right, up
 ARROWS = "←↓→↑"
@@ -32,6 +33,11 @@ class GridWorld(gym.Env):
     def __init__(self, n_rows: int = 7, n_cols: int = 12, goal: tuple[int, int] = (3, 6),
                  start: tuple[int, int] = (0, 0), random_start: bool = False,
                  slip: float = 0.0, render_mode: str | None = None):
+        for name, n in (("n_rows", n_rows), ("n_cols", n_cols)):
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+                raise ValueError(f"{name} must be a positive whole number, got {n!r}")
+        if n_rows * n_cols < 2:
+            raise ValueError("the grid needs at least 2 cells: a goal and a start")
         if not 0.0 <= slip <= 1.0:
             raise ValueError(f"slip must be in [0, 1], got {slip}")
         if not (0 <= goal[0] < n_rows and 0 <= goal[1] < n_cols):
@@ -46,7 +52,7 @@ class GridWorld(gym.Env):
         self.render_mode = render_mode
         self.observation_space = gym.spaces.Discrete(n_rows * n_cols)
         self.action_space = gym.spaces.Discrete(4)
-        self._model = self._build_model()
+        self._model: TabularModel | None = None  # built on the first model() call
         self.state = 0
 
     def index(self, row: int, col: int) -> int:
@@ -63,30 +69,44 @@ class GridWorld(gym.Env):
         return self.index(row, col)
 
     def _build_model(self) -> TabularModel:
-        n_states, n_actions = self.observation_space.n, self.action_space.n
+        n_rows, n_cols = self.shape
         goal = self.index(*self.goal)
-        P = np.zeros((n_states, n_actions, n_states))
-        for s in range(n_states):
-            if s == goal:
-                P[s, :, s] = 1.0  # absorbing; its value is zero through the terminal mask
-                continue
-            for a in range(n_actions):
-                P[s, a, self._next_state(s, a)] += 1.0 - self.slip
-                for slipped in range(n_actions):
-                    P[s, a, self._next_state(s, slipped)] += self.slip / n_actions
-        terminal = np.zeros(n_states, dtype=bool)
+        row, col = np.divmod(np.arange(n_rows * n_cols, dtype=np.intp), n_cols)
+        # moved[m, s]: the cell that move m leads to from s (border walls: stay in place)
+        moved = np.stack([np.clip(row + d_row, 0, n_rows - 1) * n_cols + np.clip(col + d_col, 0, n_cols - 1)
+                          for d_row, d_col in MOVES])  # (4, S)
+        moved[:, goal] = goal  # absorbing; its value is zero through the terminal mask
+        n_actions = len(MOVES)
+        if self.slip == 0.0:  # one successor per (s, a): where a leads
+            P = Transitions(np.ascontiguousarray(moved.T)[None], np.ones((1, moved.shape[1], n_actions)),
+                            moved.shape[1])
+        else:
+            # successor k of (s, a) is where move k leads: the intended move with probability
+            # 1 − slip, plus slip / 4 for each of the four uniformly drawn ones. Neither array
+            # depends on both s and a, so both are broadcast views (no (4, S, 4) copies).
+            k = np.arange(n_actions)[:, None]
+            prob = self.slip / n_actions + (1.0 - self.slip) * (k == np.arange(n_actions)[None, :])
+            P = Transitions(np.broadcast_to(moved[:, :, None], (n_actions, moved.shape[1], n_actions)),
+                            np.broadcast_to(prob[:, None, :], (n_actions, moved.shape[1], n_actions)),
+                            moved.shape[1])
+        terminal = np.zeros(moved.shape[1], dtype=bool)
         terminal[goal] = True
-        r = P[:, :, goal] * ~terminal[:, None]  # reward 1 for entering the goal
+        r = P @ terminal.astype(float)  # r(s, a) = P(goal|s, a): reward 1 for entering the goal
+        r[goal] = 0.0  # the goal's self-loop is not an entry
         return TabularModel.from_terminal_states(P, r, terminal)
 
     def model(self) -> TabularModel:
+        if self._model is None:
+            self._model = self._build_model()
         return self._model
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if self.random_start:
-            candidates = np.flatnonzero(~self._model.terminal)
-            self.state = int(self.np_random.choice(candidates))
+            # the i-th non-goal cell, i uniform: the draw np_random.choice(non-goal cells) makes,
+            # without building the model or a list of 10⁶ cells
+            i = int(self.np_random.integers(self.observation_space.n - 1))
+            self.state = i + (i >= self.index(*self.goal))
         else:
             self.state = self.index(*self.start)
         return self.state, {}

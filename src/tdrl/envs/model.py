@@ -1,4 +1,12 @@
-"""Tabular MDP models: the (P, r, terminal) triple that dynamic programming needs."""
+"""Tabular MDP models: the (P, r, terminal) triple that dynamic programming needs.
+
+P(s'|s, a) is stored sparse, as successor lists: every (s, a) has the same number K of
+successors, the k-th being `next_state[k, s, a]` with probability `prob[k, s, a]` (lists shorter
+than K are padded with probability 0). A grid cell has at most a handful of successors, so the
+model of a 10⁶-state grid is a few (K, S, A) arrays instead of an (S, A, S) block of 32 TB, and
+Σ_s' P(s'|s, a) V(s') is K gathers of V: one vectorised pass per successor, no Python loop over
+states and no segment reductions. Duplicated successors are allowed; their probabilities add.
+"""
 
 from __future__ import annotations
 
@@ -10,38 +18,108 @@ import numpy as np
 from tdrl.errors import UserError
 
 
-class TabularModel(NamedTuple):
-    P: np.ndarray  # (S, A, S') transition probabilities P(s'|s, a)
-    r: np.ndarray  # (S, A) expected reward r(s, a) = Σ_s' P(s'|s,a) R(s, a, s')
-    terminal: np.ndarray  # (S,) bool: states only ever entered by an episode's last transition
-    P_cont: np.ndarray  # (S, A, S') P(s'|s, a) (1 − d): the mass of transitions that don't end it
+class Transitions(NamedTuple):
+    """P(s'|s, a) as K successor lists; `P @ V` is Σ_s' P(s'|s, a) V(s'), of shape (S, A)."""
+
+    next_state: np.ndarray  # (K, S, A) intp: the k-th successor s' of (s, a)
+    prob: np.ndarray  # (K, S, A) float64: its probability (0 for padding)
+    n_next: int  # S', the number of states a successor index can name
+
+    def __matmul__(self, V: np.ndarray) -> np.ndarray:
+        # intp indices: NumPy gathers with int32 ones several times slower (it casts them first)
+        out = self.prob[0] * V[self.next_state[0]]  # (S, A)
+        for k in range(1, len(self.prob)):
+            out += self.prob[k] * V[self.next_state[k]]
+        return out
+
+    def masked(self, keep: np.ndarray) -> Transitions:
+        """P(s'|s, a) · keep(s'): the same successors, with the mass into states not kept removed."""
+        return Transitions(self.next_state, self.prob * keep[self.next_state], self.n_next)
+
+    def dense(self) -> np.ndarray:
+        """The (S, A, S') array, for small models (tests, hand-made MDPs)."""
+        K, S, A = self.prob.shape
+        P = np.zeros((S, A, self.n_next))
+        s, a = np.meshgrid(np.arange(S), np.arange(A), indexing="ij")
+        np.add.at(P, (np.broadcast_to(s, (K, S, A)), np.broadcast_to(a, (K, S, A)),
+                      self.next_state), self.prob)
+        return P
 
     @classmethod
-    def from_terminal_states(cls, P: np.ndarray, r: np.ndarray, terminal: np.ndarray) -> TabularModel:
-        """A model whose episodes end exactly when a terminal state is entered."""
-        return cls(P=P, r=r, terminal=terminal, P_cont=P * ~terminal[None, None, :])
+    def from_dense(cls, P: np.ndarray, like: Transitions | None = None) -> Transitions:
+        """Successor lists of a dense (S, A, S') array; with `like`, on its successor lists (for
+        P_cont, whose non-zeros are a subset of P's)."""
+        if like is not None:
+            S, A = P.shape[:2]
+            s, a = np.arange(S)[:, None], np.arange(A)[None, :]
+            return cls(like.next_state, P[s, a, like.next_state], like.n_next)
+        K = max(int((P > 0).sum(axis=2).max(initial=0)), 1)
+        # non-zeros first (stable: in increasing s'), then the padding, which gets probability 0
+        order = np.argsort(P <= 0, axis=2, kind="stable")[..., :K]  # (S, A, K)
+        prob = np.take_along_axis(P, order, axis=2)
+        return cls(np.ascontiguousarray(order.transpose(2, 0, 1)).astype(np.intp),
+                   np.ascontiguousarray(prob.transpose(2, 0, 1)), int(P.shape[2]))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the arrays (a broadcast view holds only its base's)."""
+        return sum(_held_bytes(x) for x in (self.next_state, self.prob))
+
+
+class TabularModel(NamedTuple):
+    P: Transitions  # P(s'|s, a), sparse (see the module docstring); `P.dense()` for small models
+    r: np.ndarray  # (S, A) expected reward r(s, a) = Σ_s' P(s'|s,a) R(s, a, s')
+    terminal: np.ndarray  # (S,) bool: states only ever entered by an episode's last transition
+    P_cont: Transitions  # P(s'|s, a) (1 − d): the mass of transitions that don't end it
+
+    @classmethod
+    def from_terminal_states(cls, P: Transitions | np.ndarray, r: np.ndarray,
+                             terminal: np.ndarray) -> TabularModel:
+        """A model whose episodes end exactly when a terminal state is entered (a dense
+        (S, A, S') P is converted to successor lists)."""
+        if isinstance(P, np.ndarray):
+            P = Transitions.from_dense(P)
+        return cls(P=P, r=r, terminal=terminal, P_cont=P.masked(~terminal))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the model's arrays: what one Bellman sweep has to read (P_cont and r)."""
+        return _held_bytes(self.P_cont.next_state) + _held_bytes(self.P_cont.prob) \
+            + _held_bytes(self.r)
+
+
+def _held_bytes(x: np.ndarray) -> int:
+    while x.base is not None and isinstance(x.base, np.ndarray):
+        x = x.base
+    return int(x.nbytes)
 
 
 def model_from_toy_text(P: dict[int, dict[int, list[tuple[Any, ...]]]], n_states: int,
                         n_actions: int) -> TabularModel:
     """Convert Gymnasium toy-text's `P[s][a] = [(prob, s', reward, terminated), ...]`."""
-    trans = np.zeros((n_states, n_actions, n_states))
-    trans_cont = np.zeros_like(trans)
+    K = max((len(outcomes) for by_action in P.values() for outcomes in by_action.values()),
+            default=1)
+    # padding points at s' = 0 with probability 0: harmless in every sum
+    next_state = np.zeros((K, n_states, n_actions), dtype=np.intp)
+    prob = np.zeros((K, n_states, n_actions))
+    prob_cont = np.zeros_like(prob)
     reward = np.zeros((n_states, n_actions))
     ends = np.zeros(n_states, dtype=bool)
     entered = np.zeros(n_states, dtype=bool)
     for s, by_action in P.items():
         for a, outcomes in by_action.items():
-            for prob, s_next, rew, terminated in outcomes:
-                trans[s, a, s_next] += prob
-                reward[s, a] += prob * rew
+            for k, (p, s_next, rew, terminated) in enumerate(outcomes):
+                next_state[k, s, a], prob[k, s, a] = s_next, p
+                reward[s, a] += p * rew
                 if terminated:
-                    ends[s_next] |= prob > 0
+                    ends[s_next] |= p > 0
                 else:
-                    trans_cont[s, a, s_next] += prob
-                    entered[s_next] |= prob > 0
+                    prob_cont[k, s, a] = p
+                    entered[s_next] |= p > 0
     # termination is per transition (Taxi's drop-off state is also reachable without ending)
-    return TabularModel(P=trans, r=reward, terminal=ends & ~entered, P_cont=trans_cont)
+    return TabularModel(P=Transitions(next_state, prob, n_states), r=reward,
+                        terminal=ends & ~entered,
+                        P_cont=Transitions(next_state, prob_cont, n_states))
 
 
 def tabular_model(env: gym.Env) -> TabularModel:
