@@ -16,9 +16,8 @@ TREES = ["README.md", "BENCHMARKS.md", "CHANGELOG.md", "docs", "src", "configs",
          "pretrained", "constraints.txt"]
 SUFFIXES = {".md", ".py", ".yaml", ".yml", ".txt", ".json", ".toml", ".cfg", ".ini", ""}
 SKIP_PARTS = {"__pycache__", ".egg-info", "_build", "site"}
-# still being rewritten: remove an entry once its file is clean (docs/cli.md is generated from
-# the --help texts of src/tdrl/algos/ga_ddpg.py, so it clears with it)
-PENDING = {"src/tdrl/algos/ga_ddpg.py", "docs/cli.md"}
+# files still being rewritten may be listed here until they are clean (none at present)
+PENDING: set[str] = set()
 
 
 def files() -> list[Path]:
