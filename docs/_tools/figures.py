@@ -100,8 +100,41 @@ def ga_ddpg_rows() -> None:
     plt.close(fig)
 
 
+def policy_grasp(split: str = "test", seed: int = 0, n_frames: int = 6) -> None:
+    """The shipped GA-DDPG policy on one held-out episode: the frames `tdrl eval --video` records."""
+    import gymnasium as gym
+
+    import tdrl
+
+    _, cfg, policy = tdrl.load(ROOT / "pretrained" / "ga_ddpg")
+    env = gym.make(cfg.env, **{**cfg.env_kwargs, "split": split}, render_mode="rgb_array")
+    for episode_seed in range(seed, seed + 10):  # the first successful episode (the policy fails 7.5 %)
+        obs, _ = env.reset(seed=episode_seed)
+        frames, done, info = [env.render()], False, {}
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy(obs))
+            frames.append(env.render())
+            done = terminated or truncated
+        if info.get("success"):
+            break
+    picks = [round(i * (len(frames) - 1) / (n_frames - 1)) for i in range(n_frames)]
+    fig, axes = plt.subplots(1, n_frames, figsize=(2.6 * n_frames, 2.5))
+    for ax, k in zip(axes, picks, strict=True):
+        ax.imshow(frames[k])
+        ax.set_axis_off()
+        last = k == len(frames) - 1
+        ax.set_title("after the lift" if last else f"step {k}", fontsize=10)
+    outcome = "lifted" if info.get("success") else "not lifted"
+    fig.suptitle(f"pretrained/ga_ddpg on held-out object {info.get('object')} ({outcome}, "
+                 f"{len(frames) - 1} steps)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(IMG / "ga_ddpg_grasp.png", dpi=90)
+    plt.close(fig)
+
+
 def main() -> None:
     IMG.mkdir(parents=True, exist_ok=True)
+    policy_grasp()
     gridworld()
     seed_curves("dqn/cartpole_preset_solved", "dqn_cartpole_curves.png",
                 "DQN on CartPole-v1 (preset): greedy evaluation every 5k steps",
