@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from tdrl import checkpoint
-from tdrl.errors import CheckpointError
+from tdrl.errors import CheckpointError, UserError
 
 
 def test_round_trip_keeps_tensors_arrays_and_rng_state(tmp_path: Path):
@@ -131,3 +131,104 @@ def test_latest_checkpoint_orders_by_step(tmp_path: Path):
     for step in (5, 100, 20):
         checkpoint.save(checkpoint.checkpoint_path(tmp_path, step), "q_learning", step, {}, {})
     assert checkpoint.latest_checkpoint(tmp_path).name == "step_0000000100.pt"
+
+
+def _overwrite_middle(path: Path, n: int = 64) -> None:
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + n] = bytes(255 - b for b in data[middle:middle + n])
+    path.write_bytes(bytes(data))
+
+
+def test_bytes_overwritten_mid_checkpoint_are_refused(tmp_path: Path):
+    # Adam-moment-sized tensors: the overwritten bytes land inside tensor data, where
+    # torch.load alone would read garbage numbers without a word
+    state = {"m": torch.zeros(4096), "v": torch.ones(4096)}
+    path = checkpoint.save(tmp_path / "step_0000000010.pt", "sac", 10, state, {})
+    assert torch.load(path, weights_only=True)["step"] == 10  # still an ordinary torch archive
+    _overwrite_middle(path)
+    with pytest.raises(CheckpointError, match=r"'.*step_0000000010.pt' is corrupt \(its SHA-256"):
+        checkpoint.load(path)
+
+
+def test_a_changed_digest_is_refused_and_a_missing_one_accepted(tmp_path: Path):
+    path = checkpoint.save(tmp_path / "step_0000000001.pt", "dqn", 1, {"w": torch.ones(3)}, {})
+    data = path.read_bytes()
+    assert data[-64 - len(b"tdrl-sha256:"):].startswith(b"tdrl-sha256:")
+    path.write_bytes(data[:-1] + (b"0" if data[-1:] != b"0" else b"1"))
+    with pytest.raises(CheckpointError, match="SHA-256 does not match"):
+        checkpoint.load(path)
+    # written before digests existed: a plain torch.save archive still loads
+    legacy = tmp_path / "step_0000000002.pt"
+    torch.save({"format": checkpoint.FORMAT, "version": checkpoint.VERSION, "algo": "dqn",
+                "step": 2, "config": {}, "state": {"w": torch.ones(3)}}, legacy)
+    assert checkpoint.load(legacy)["step"] == 2
+
+
+def test_the_shipped_pretrained_checkpoint_loads_without_a_digest():
+    root = Path(__file__).resolve().parents[1] / "pretrained" / "ga_ddpg" / "checkpoints"
+    files = sorted(root.glob("step_*.pt"))
+    if not files:
+        pytest.skip("no pretrained checkpoint in this checkout")
+    before = files[-1].read_bytes()
+    assert checkpoint.load(files[-1], algo="ga_ddpg")["step"] > 0
+    assert files[-1].read_bytes() == before  # verified, never rewritten
+
+
+def test_a_legacy_checkpoint_with_damaged_tensor_data_fails_its_crc(tmp_path: Path):
+    legacy = tmp_path / "step_0000000003.pt"
+    torch.save({"format": checkpoint.FORMAT, "version": checkpoint.VERSION, "algo": "dqn",
+                "step": 3, "config": {}, "state": {"w": torch.zeros(8192)}}, legacy)
+    _overwrite_middle(legacy)
+    with pytest.raises(CheckpointError, match="corrupt"):
+        checkpoint.load(legacy)
+
+
+def test_latest_good_checkpoint_skips_damaged_newer_ones(tmp_path: Path):
+    paths = [checkpoint.save(checkpoint.checkpoint_path(tmp_path, s), "dqn", s,
+                             {"w": torch.full((2048,), float(s))}, {}) for s in (10, 20, 30)]
+    assert checkpoint.latest_good_checkpoint(tmp_path) == (paths[-1], [])
+    _overwrite_middle(paths[2])
+    paths[1].write_bytes(paths[1].read_bytes()[:100])  # cut off
+    good, skipped = checkpoint.latest_good_checkpoint(tmp_path)
+    assert good == paths[0]
+    assert [p for p, _ in skipped] == [paths[2], paths[1]]
+    line = checkpoint.skipped_warning(skipped, good)
+    assert "\n" not in line and paths[2].name in line and str(good) in line
+    for p in paths[:1]:
+        _overwrite_middle(p)
+    assert checkpoint.latest_good_checkpoint(tmp_path)[0] is None
+
+
+def test_stale_temp_files_are_removed(tmp_path: Path):
+    path = checkpoint.save(tmp_path / "step_0000000001.pt", "dqn", 1, {}, {})
+    stale = tmp_path / "step_0000000002.pt.k3j4h5.tmp"
+    stale.write_bytes(b"half a checkpoint")
+    assert checkpoint.clean_stale_temp(tmp_path) == [stale]
+    assert not stale.exists() and path.exists()
+
+
+def test_a_checkpoint_missing_its_entries_is_one_line(tmp_path: Path):
+    path = tmp_path / "step_0000000001.pt"
+    torch.save({"format": checkpoint.FORMAT, "version": checkpoint.VERSION, "algo": "dqn"}, path)
+    with pytest.raises(CheckpointError, match="lacks its 'step' entry"):
+        checkpoint.load(path)
+
+
+def test_file_size_limit_is_named_like_a_full_disk(tmp_path: Path, monkeypatch):
+    def efbig(payload, f):
+        raise OSError(errno.EFBIG, "File too large")
+
+    monkeypatch.setattr(torch, "save", efbig)
+    with pytest.raises(CheckpointError, match=r"file size limit \(ulimit -f\)"):
+        checkpoint.save(tmp_path / "checkpoints" / "step_0000000001.pt", "dqn", 1, {}, {})
+
+
+def test_ensure_writable_is_one_line_for_a_read_only_run_dir(tmp_path: Path, monkeypatch):
+    checkpoint.ensure_writable(tmp_path / "run")  # creates run/ and run/checkpoints/
+    assert (tmp_path / "run" / "checkpoints").is_dir()
+    assert not list((tmp_path / "run").rglob("*.tmp"))  # the probe is gone again
+    # root passes every permission check, so the refusal is simulated the way the OS reports it
+    monkeypatch.setattr(checkpoint.os, "access", lambda path, mode: False)
+    with pytest.raises(UserError, match=r"run dir '.*run' is not writable .*chmod u\+w"):
+        checkpoint.ensure_writable(tmp_path / "run")

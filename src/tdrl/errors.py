@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import errno
 
-# errno values of a write that failed because the disk (or the user's quota) is full
-DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+# errno values of a write that failed because the disk (or the user's quota) is full, or the
+# file reached the process's size limit (`ulimit -f`; tdrl's CLI ignores SIGXFSZ, so the write
+# fails with EFBIG instead of the signal killing the process without a word)
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
 class UserError(Exception):

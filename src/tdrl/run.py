@@ -10,7 +10,10 @@
 
 from __future__ import annotations
 
+import math
+import os
 import platform
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -92,6 +95,117 @@ def set_rng_states(state: dict[str, Any], rng: np.random.Generator,
         g.set_state(s)
 
 
+class NonFiniteError(UserError):
+    """A loss, a parameter or an env value became NaN or ±inf: the run stops before it saves it."""
+
+
+FIXES = {
+    "loss": "lower the learning rates (e.g. --lr, --actor-lr, --critic-lr) or clip gradients",
+    "parameters": "lower the learning rates or clip gradients",
+    "env": "check the env: it returned a non-finite reward or observation",
+}
+
+
+def non_finite(step: int, quantity: str, kind: str, run_dir: Path) -> NonFiniteError:
+    latest = checkpoint.latest_checkpoint(run_dir / "checkpoints")
+    kept = f"the last good checkpoint is {latest}" if latest else "no checkpoint was written"
+    return NonFiniteError(f"{quantity} is not finite at step {step}; {FIXES[kind]} ({kept})")
+
+
+def check_env_values(step: int, rew: np.ndarray, obs: np.ndarray, run_dir: Path) -> None:
+    """Stop on a NaN / inf reward or observation from the env (one vector test per step)."""
+    if not np.isfinite(rew).all():
+        raise non_finite(step, "the env's reward", "env", run_dir)
+    if obs.dtype.kind == "f" and not np.isfinite(obs).all():
+        raise non_finite(step, "the env's observation", "env", run_dir)
+
+
+def _non_finite_tensor(state: Any, skip: tuple[str, ...] = ("buffer", "memory")) -> str | None:
+    """The key path of the first floating tensor in `state` holding NaN or inf, else None;
+    replay memories are skipped (their observations are checked as they arrive)."""
+    stack: list[tuple[str, Any]] = [("", state)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, torch.Tensor):
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                return path
+        elif isinstance(value, dict):
+            stack += [(f"{path}/{k}" if path else str(k), v) for k, v in value.items()
+                      if k not in skip]
+        elif isinstance(value, (list, tuple)):
+            stack += [(f"{path}[{i}]", v) for i, v in enumerate(value)]
+    return None
+
+
+class Signals:
+    """SIGINT / SIGTERM ask the loop to stop at its next safe point (after the current step),
+    where it writes a checkpoint; a second signal stops at once."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        if sys.platform == "win32" or not _main_thread():
+            return  # signal handlers can only be set from the main thread
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.received is not None:  # second Ctrl-C: no more waiting
+            self.restore()
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+class Interrupted(UserError):
+    """The run stopped on SIGINT / SIGTERM after writing a checkpoint; exit 130 / 143."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.exit_code = 128 + signum
+
+
+class RunLock:
+    """An OS file lock on `<run dir>/.lock`, held while a process trains in it; the kernel
+    releases it when the process dies, so a killed run never leaves a stale lock."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / ".lock"
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise UserError(f"run dir '{self.path.parent}' is in use by PID {holder}; wait for "
+                            f"it to finish (or stop it) before training or resuming here") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing drops the flock
+            self.fd = None
+
+
 def default_run_dir(algo: str, env: str, seed: int, root: Path = Path("runs")) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = root / f"{algo}-{env.replace('/', '-')}-s{seed}-{stamp}"
@@ -126,11 +240,17 @@ class Run:
     keep_checkpoints: int = 3
     logger: MetricsLogger = field(init=False)
     last_logged: dict[str, float] = field(init=False, default_factory=dict)
+    signals: Signals = field(init=False, default_factory=Signals)
+    lock: RunLock = field(init=False)
 
     def __post_init__(self) -> None:
         self.dir = Path(self.dir)
         resume_step = self.resume_payload["step"] if self.resume_payload else None
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        # before config.yaml: a second train / resume of this dir must not rewrite it
+        self.lock = RunLock(self.dir)
+        self.lock.acquire()
+        self.signals.install()
         save_yaml(self.dir / "config.yaml", {"algo": self.algo, **to_dict(self.cfg)})
         if resume_step is None:
             save_yaml(self.dir / "meta.yaml", {
@@ -150,11 +270,20 @@ class Run:
         """A fresh run dir, or (resume=True) an existing one continued from its last checkpoint."""
         if resume:
             assert run_dir is not None
-            latest = checkpoint.latest_checkpoint(Path(run_dir) / "checkpoints")
+            checkpoint.ensure_writable(Path(run_dir))  # before hours of work, not at the first save
+            folder = Path(run_dir) / "checkpoints"
+            checkpoint.clean_stale_temp(folder)
+            latest, skipped = checkpoint.latest_good_checkpoint(folder)
+            if latest is None and skipped:
+                raise CheckpointError(
+                    f"run '{run_dir}' has no intact checkpoint to resume from ({skipped[0][1]}); "
+                    f"start it again without --resume")
             if latest is None:
                 raise CheckpointError(
                     f"run '{run_dir}' has no checkpoint to resume from; start it again without --resume"
                 )
+            if skipped:
+                print(checkpoint.skipped_warning(skipped, latest), file=sys.stderr)
             payload = checkpoint.load(latest, algo=algo)
             return cls(algo, cfg, Path(run_dir), resume_payload=payload, progress_enabled=progress)
         if run_dir is None:
@@ -164,6 +293,8 @@ class Run:
                 f"run dir '{run_dir}' already holds a run; pass --resume {run_dir} to continue it "
                 f"or choose another --run-dir"
             )
+        checkpoint.ensure_writable(Path(run_dir))
+        checkpoint.clean_stale_temp(Path(run_dir) / "checkpoints")
         return cls(algo, cfg, Path(run_dir), progress_enabled=progress)
 
     @property
@@ -182,11 +313,35 @@ class Run:
         return Progress(total, desc or self.algo, initial=self.start_step, enabled=self.progress_enabled)
 
     def log(self, step: int, metrics: dict[str, Any]) -> dict[str, float]:
+        """Write one row; a non-finite value is written too (the user sees it), then the run
+        stops with one line naming it."""
         values = self.logger.log(step, metrics)
         self.last_logged.update(values)
+        self.check_metrics(step, values)
         return values
 
+    def check_metrics(self, step: int, values: dict[str, float]) -> None:
+        """Stop on the first non-finite logged value (losses, Q-values, returns): checked when
+        the loop logs, so the updates themselves never wait for the host."""
+        for key, value in values.items():
+            if not math.isfinite(value):
+                self.logger.flush()
+                raise non_finite(step, key, "loss", self.dir)
+
+    def check_stop(self, step: int, state: Callable[[], dict[str, Any]]) -> None:
+        """At a safe point of the loop: after SIGINT / SIGTERM, checkpoint and stop."""
+        signum = self.signals.received
+        if signum is None:
+            return
+        path = self.save_checkpoint(step, state())
+        name = signal.Signals(signum).name
+        raise Interrupted(f"{name} at step {step}: saved {path}; continue with: "
+                          f"tdrl train --resume {self.dir}", signum)
+
     def save_checkpoint(self, step: int, state: dict[str, Any]) -> Path:
+        bad = _non_finite_tensor(state)
+        if bad is not None:  # never replace a good checkpoint by a broken one
+            raise non_finite(step, f"the checkpoint's {bad}", "parameters", self.dir)
         path = checkpoint.save(checkpoint.checkpoint_path(self.checkpoint_dir, step), self.algo,
                                step, state, to_dict(self.cfg))
         self.logger.flush()
@@ -228,6 +383,8 @@ class Run:
 
     def close(self) -> None:
         self.logger.close()
+        self.signals.restore()
+        self.lock.release()
 
 
 def _version() -> str:
