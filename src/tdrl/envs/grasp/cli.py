@@ -203,10 +203,14 @@ def _expert(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"expert on {args.split}: success {result['success_rate']:.1%} over "
+        where = args.split if args.objects is None else args.objects
+        print(f"expert on {where}: success {result['success_rate']:.1%} over "
               f"{result['episodes']} episodes, {result['mean_steps']:.1f} steps/episode, "
               f"{result['steps_per_s']:.0f} env steps/s ({result['steps_per_cpu_s']:.0f} per "
               f"CPU-second), {result['expert_ms']:.2f} ms/label")
+        if args.objects is not None:
+            print("per object: " + ", ".join(f"{name} {ok}/{n}" for name, (ok, n)
+                                             in result["per_object"].items()))
     return 0
 
 

@@ -32,7 +32,7 @@ def collect_with_options(episodes: int, split: str, seed: int, noise: float,
     replay = GraspReplay(episodes * (cfg.horizon + 1), cfg.num_points, cfg.include_gripper_points,
                          seed)
     starts, lengths, successes = [], [], []
-    bar = Progress(episodes, f"collect {split}", enabled=progress)
+    bar = Progress(episodes, f"collect {env_kwargs.get('objects') or split}", enabled=progress)
     try:
         for i in range(episodes):
             starts.append(len(replay))

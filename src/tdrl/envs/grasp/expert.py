@@ -445,7 +445,8 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
                         **env_kwargs: Any) -> dict[str, Any]:
     """Roll out the expert; episode i uses ``reset(seed=seed + i)``.
 
-    Returns ``episodes``, ``success_rate``, ``successes`` (per episode), ``mean_steps``,
+    Returns ``episodes``, ``success_rate``, ``successes`` and ``objects`` (per episode),
+    ``per_object`` (successes / episodes of each object), ``mean_steps``,
     ``wall_time_s``, ``steps_per_s`` (env steps incl. resets and planning), ``cpu_time_s`` and
     ``steps_per_cpu_s`` (the same per second of this process's CPU time, which a machine shared
     with other jobs does not inflate) and ``expert_ms`` (mean wall time of one
@@ -457,7 +458,7 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
     env = PandaGraspEnv(split=split, **env_kwargs)
     planner = GraspExpert(env, expert)
     rng = np.random.default_rng(seed)
-    successes, steps, expert_time = [], 0, 0.0
+    successes, objects, steps, expert_time = [], [], 0, 0.0
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
         for i in range(episodes):
@@ -471,12 +472,16 @@ def run_expert_episodes(split: str = "train", episodes: int = 100, seed: int = 0
                 steps += 1
                 done = terminated or truncated
             successes.append(bool(info["success"]))
+            objects.append(str(info["object"]))
     finally:
         env.close()
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return {"split": split, "episodes": episodes, "seed": seed,
             "noise": {"sigma": dart.sigma, "push_prob": dart.push_prob},
             "success_rate": float(np.mean(successes)), "successes": successes,
+            "objects": objects, "per_object": {
+                name: [sum(ok for ok, o in zip(successes, objects, strict=True) if o == name),
+                       objects.count(name)] for name in sorted(set(objects))},
             "mean_steps": steps / episodes, "wall_time_s": wall, "steps_per_s": steps / wall,
             "cpu_time_s": cpu, "steps_per_cpu_s": steps / cpu,
             "expert_ms": 1e3 * expert_time / max(steps, 1)}
