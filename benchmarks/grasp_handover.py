@@ -32,15 +32,30 @@ ROOT = Path(__file__).resolve().parents[1]
 TDRL = str(Path(sys.executable).with_name("tdrl"))
 
 
-def _expert(motion: str, replan: str, episodes: int) -> list[str]:
-    return ["tdrl", "grasp", "expert", "--split", "test", "--episodes", str(episodes), "--seed",
-            "10000", "--env-kwargs", f"motion={motion}", "--replan", replan, "--json"]
+def _expert(motion: str, replan: str, episodes: int, split: str = "test") -> list[str]:
+    scenario = ["--env-kwargs", f"motion={motion}", "--replan", replan] if split == "test" else []
+    return ["tdrl", "grasp", "expert", "--split", split, "--episodes", str(episodes), "--seed",
+            "10000", *scenario, "--json"]
 
 
-def _policy(motion: str, episodes: int) -> list[str]:
+def _policy(motion: str, episodes: int, split: str = "test") -> list[str]:
     extra = ["--env-kwargs", f"motion={motion}"] if motion != "none" else []
-    return ["tdrl", "eval", "pretrained/ga_ddpg", "--split", "test", "--episodes", str(episodes),
+    return ["tdrl", "eval", "pretrained/ga_ddpg", "--split", split, "--episodes", str(episodes),
             "--json", *extra]
+
+
+def _policy_objects(split: str, episodes: int) -> list[str]:
+    """The object of each of `tdrl eval`'s episodes (its reset seeds, resets only): the object
+    is the first draw of a reset, so it does not depend on the policy."""
+    from tdrl.envs.grasp.env import PandaGraspEnv
+    from tdrl.evaluation import episode_seed
+
+    env = PandaGraspEnv(split=split, num_points=16)
+    try:
+        return [env.reset(seed=episode_seed(0, i, stream=1))[1]["object"]
+                for i in range(episodes)]
+    finally:
+        env.close()
 
 
 MEASUREMENTS = {
@@ -56,6 +71,10 @@ MEASUREMENTS = {
                          "objects, test split", lambda n: _policy("handover", n)),
     "ga_ddpg_static": ("Shipped GA-DDPG policy, resting objects, test split (default path)",
                        lambda n: _policy("none", n)),
+    "expert_shapes": ("Expert (default, closed loop), resting objects, shapes split, per object",
+                      lambda n: _expert("none", "always", n, split="shapes")),
+    "ga_ddpg_shapes": ("Shipped GA-DDPG policy, resting objects, shapes split, per object",
+                       lambda n: _policy("none", n, split="shapes")),
 }
 
 
@@ -74,6 +93,10 @@ def measure(name: str, episodes: int) -> Path:
     p, n = float(result["success_rate"]), int(result["episodes"])
     extra = {"mean_steps": result.get("mean_steps", result.get("length_mean")),
              "successes": result["successes"]}
+    split = argv[argv.index("--split") + 1]
+    objects = result.get("objects") or _policy_objects(split, n)
+    extra["per_object"] = {o: [sum(ok for ok, x in zip(result["successes"], objects, strict=True)
+                                   if x == o), objects.count(o)] for o in sorted(set(objects))}
     seeds = [10000] if argv[1] == "grasp" else [0]
     extra["episode_seeds"] = ("reset(seed=10000 + i)" if argv[1] == "grasp" else
                               "tdrl.evaluation.episode_seed(0, i, stream=1)")
