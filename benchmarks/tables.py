@@ -123,7 +123,7 @@ def commands(records: list[dict[str, Any]]) -> list[str]:
     by_command: dict[str, list[str]] = {}
     for r in records:
         by_command.setdefault(r["command"], []).append(r["id"])
-    lines = ["", "<details><summary>Commands</summary>", ""]
+    lines = ["", "<details markdown=\"1\"><summary>Commands</summary>", ""]
     lines += [f"- {', '.join(f'`{i}`' for i in ids)}: `{cmd}`" for cmd, ids in by_command.items()]
     return [*lines, "", "</details>"]
 
