@@ -13,6 +13,7 @@ preprocessed frames tdrl's wrappers produce (uint8, (batch, 4, 84, 84)), not the
 from __future__ import annotations
 
 import contextlib
+import logging
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -241,9 +242,17 @@ def _onnx(model: nn.Module, example: torch.Tensor, out: Path) -> None:
             raise UserError(f"ONNX export needs the export extra (missing '{e.name}'); run: "
                             f"pip install 'tdrl[export]'") from e
     batch = torch.export.Dim("batch", min=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        program = torch.onnx.export(model, (example,), input_names=["obs"],
-                                    output_names=["action"], dynamic_shapes={"obs": {0: batch}},
-                                    dynamo=True, verbose=False, report=False)
+    # the exporter logs, e.g., that torchvision's operators are skipped: nothing a user acts on
+    onnx_logger = logging.getLogger("torch.onnx")
+    level = onnx_logger.level
+    onnx_logger.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            program = torch.onnx.export(model, (example,), input_names=["obs"],
+                                        output_names=["action"],
+                                        dynamic_shapes={"obs": {0: batch}}, dynamo=True,
+                                        verbose=False, report=False)
+    finally:
+        onnx_logger.setLevel(level)
     program.save(str(out))
