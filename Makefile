@@ -24,7 +24,7 @@ install: $(STAMP)
 DEMO   := runs/demo
 TDRL   := $(VENV)/bin/tdrl
 
-# a tour of the product in about a minute: the lecture's grid world solved exactly, DQN trained
+# a short tour of the product: the lecture's grid world solved exactly, DQN trained
 # on CartPole to a return of 500 with its learning curve, a video of the shipped grasping policy.
 # DQN runs the first 40k steps of the preset's 50k (ε still reaches its floor at 8k steps):
 # every seed of benchmarks/results/dqn/cartpole_preset_solved.json evaluates 500 by then.
