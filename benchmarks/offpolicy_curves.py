@@ -76,6 +76,8 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=1_000)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path("docs/img/sac_vs_sb3_pendulum.png"))
+    parser.add_argument("--record", action="store_true",
+                        help="also write benchmarks/results/offpolicy/sac_vs_sb3_<env>_curve.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
     hp = matched("sac", args.steps, args.learning_starts)
@@ -96,6 +98,16 @@ def main() -> None:
     for name, (x, y) in (("tdrl", ours), ("sb3", theirs)):
         print(name, " ".join(f"{int(s)}:{r:.0f}" for s, r in zip(x, y, strict=True)))
     print(f"wrote {args.out}")
+    if args.record:
+        from records import command_line, write_record  # benchmarks/ is the script's dir
+
+        print("wrote", write_record(
+            "offpolicy", f"sac_vs_sb3_{args.env.split('-')[0].lower()}_curve",
+            title=f"SAC learning curve vs SB3 SAC, {args.env}, matched hyper-parameters",
+            metric=f"tdrl eval return at {args.steps // 1000}k steps", value=round(float(ours[1][-1])),
+            seeds=[args.seed], n_episodes=args.eval_episodes, command=command_line(),
+            extra={"steps": [int(x) for x in ours[0]], "tdrl": [round(float(r)) for r in ours[1]],
+                   "sb3": [round(float(r)) for r in theirs[1]]}))
 
 
 if __name__ == "__main__":
