@@ -9,7 +9,9 @@
 from __future__ import annotations
 
 import contextlib
+import linecache
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,11 +21,11 @@ import gymnasium as gym
 from tdrl import checkpoint
 from tdrl.config import from_dict, load_yaml
 from tdrl.envs import check_custom_env, check_env_id, env_string, make_env, registered_outside
-from tdrl.errors import DISK_FULL_ERRNOS, UserError
+from tdrl.errors import DISK_FULL_ERRNOS, CheckpointError, UserError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.registry import AlgoSpec, find_preset, get_algo
 from tdrl.run import Run, read_run_config
-from tdrl.utils import set_threads
+from tdrl.utils import resolve_device, set_threads
 from tdrl.video import select_gl_backend
 
 
@@ -59,7 +61,17 @@ def resolve_config(algo: str, env: str | None = None, config: str | Path | None 
         values["env"] = env_id
     cfg = from_dict(cls, values, source=str(preset_path) if preset_path else "config")
     check_env_id(cfg.env)
+    warn_unusual(cfg)
     return cfg
+
+
+def warn_unusual(cfg: Any) -> None:
+    """One warning line for a config that is valid but will not do what it looks like."""
+    starts = getattr(cfg, "learning_starts", None)  # off-policy configs only
+    if isinstance(starts, int) and starts >= cfg.total_steps:
+        print(f"warning: learning_starts ({starts}) >= total_steps ({cfg.total_steps}): the run "
+              f"acts at random and makes no updates; lower --learning-starts or raise "
+              f"--total-steps", file=sys.stderr)
 
 
 def train(algo: str | None = None, env: Any = None, *, config: str | Path | None = None,
@@ -79,6 +91,9 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
         algo = saved_algo
         spec = get_algo(algo)
         cfg = from_dict(spec.config_cls(), {**saved, **overrides}, source=f"{resume}/config.yaml")
+        warn_unusual(cfg)
+        # a resume that fails before its first checkpoint leaves the run as it was
+        saved_config = (Path(resume) / "config.yaml").read_bytes()
         run = Run.open(algo, cfg, Path(resume), resume=True, progress=progress)
         notes.append(f"resuming {resume} from step {run.start_step}")
     else:
@@ -98,7 +113,7 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
         print(f"run dir: {run.dir}")
     set_threads(getattr(cfg, "threads", 1))  # tabular methods have no torch threads
     try:
-        summary = spec.train_fn()(cfg, run)
+        summary = _train_keeping_config(spec, cfg, run, saved_config if resume else None)
     except KeyboardInterrupt:
         run.close()
         raise UserError(f"interrupted; continue with: tdrl train --resume {run.dir}") from None
@@ -109,16 +124,36 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
         with contextlib.suppress(OSError):
             run.close()
         raise UserError(checkpoint.disk_full_message(f"could not write '{e.filename or run.dir}'",
-                                                     run.checkpoint_dir)) from None
+                                                     run.checkpoint_dir, e.errno)) from None
     except UserError:
         run.close()
-        # refused before any checkpoint (e.g. an unsupported action space): leave no empty run
-        if resume is None and fresh_dir and run.start_step == 0 and \
+        # refused before any checkpoint or log row (e.g. an unsupported action space): leave no
+        # empty run
+        if resume is None and fresh_dir and run.start_step == 0 and not run.last_logged and \
                 checkpoint.latest_checkpoint(run.checkpoint_dir) is None:
             shutil.rmtree(run.dir, ignore_errors=True)
         raise
+    except (RuntimeError, KeyError, ValueError) as e:
+        if resume is None or not _raised_applying_state(e):
+            raise
+        run.close()
+        raise _mismatch(checkpoint.checkpoint_path(run.checkpoint_dir, run.start_step), e) from e
     run.close()
     return TrainResult(run_dir=run.dir, config=cfg, summary=summary)
+
+
+def _train_keeping_config(spec: AlgoSpec, cfg: Any, run: Run, saved_config: bytes | None
+                          ) -> dict[str, Any]:
+    """The algorithm's train; when a resume fails before writing a checkpoint (a state that does
+    not fit the new flags, say), config.yaml gets its old contents back."""
+    try:
+        return spec.train_fn()(cfg, run)
+    except BaseException:
+        latest = checkpoint.latest_checkpoint(run.checkpoint_dir)
+        newest = checkpoint.list_checkpoints(run.checkpoint_dir)[-1][0] if latest else 0
+        if saved_config is not None and newest <= run.start_step:
+            (run.dir / "config.yaml").write_bytes(saved_config)
+        raise
 
 
 def find_checkpoint(path: str | Path, checkpoint_file: str | Path | None = None) -> Path:
@@ -139,13 +174,61 @@ def find_checkpoint(path: str | Path, checkpoint_file: str | Path | None = None)
 def load(path: str | Path, checkpoint_file: str | Path | None = None,
          device: str = "cpu") -> tuple[AlgoSpec, Any, Policy]:
     """(algorithm, config, deterministic policy) stored in a run dir or checkpoint."""
-    return _from_payload(checkpoint.load(find_checkpoint(path, checkpoint_file)), device)
+    ckpt = find_checkpoint(path, checkpoint_file)
+    return _from_payload(checkpoint.load(ckpt), device, ckpt)
 
 
-def _from_payload(payload: dict[str, Any], device: str) -> tuple[AlgoSpec, Any, Policy]:
+# functions (and the words on a line) that apply a checkpoint's state to live objects: a
+# RuntimeError / KeyError / ValueError raised there means the checkpoint and config disagree
+_APPLYING = ("load_state_dict", "restore", "set_rng_state", "set_state", "load_policy",
+             "resume_state", "load_networks")
+
+
+def _raised_applying_state(error: BaseException) -> bool:
+    """Did `error` come from restoring a checkpoint (rather than from training after it)?"""
+    tb = error.__traceback__
+    while tb is not None:
+        code = tb.tb_frame.f_code
+        line = linecache.getline(code.co_filename, tb.tb_lineno)
+        if any(word in code.co_name or word in line for word in _APPLYING):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _mismatch(path: Path | str, error: BaseException) -> CheckpointError:
+    text = str(error).strip()
+    first = text.splitlines()[0] if text else ""
+    detail = f"{type(error).__name__}: {first}" if first else type(error).__name__
+    return CheckpointError(f"checkpoint {path} does not match this config ({detail}); resume "
+                           f"with the run's own config or start a new run")
+
+
+def _from_payload(payload: dict[str, Any], device: str, path: Path | str = "checkpoint"
+                  ) -> tuple[AlgoSpec, Any, Policy]:
     spec = get_algo(payload["algo"])
-    cfg = from_dict(spec.config_cls(), payload["config"], source="checkpoint config")
-    return spec, cfg, spec.policy_loader()(payload, device=device)
+    cfg = from_dict(spec.config_cls(), payload["config"], source=f"the config stored in {path}")
+    target = _eval_device(device)
+    try:
+        policy = spec.policy_loader()(payload, device=target)
+    except (RuntimeError, KeyError, ValueError) as e:
+        if isinstance(e, UserError):
+            raise
+        raise _mismatch(path, e) from e
+    return spec, cfg, policy
+
+
+def _eval_device(device: str) -> str:
+    """'cpu' / 'cuda' / 'cuda:N' for a policy loader; `auto` resolved; CUDA on a machine
+    without it is the same one line training gives."""
+    from tdrl.config import DEVICES
+
+    if device not in DEVICES and not device.startswith("cuda:"):
+        raise UserError(f"--device must be one of {', '.join(DEVICES)} or cuda:N, got '{device}'")
+    try:
+        return str(resolve_device(device))
+    except RuntimeError as e:  # cuda:x and the like: torch.device's own parse error
+        raise UserError(f"--device '{device}' is not a torch device; use cpu, cuda or cuda:0") from e
 
 
 def evaluate(path: str | Path, episodes: int | None = None, *, checkpoint_file: str | Path | None = None,
@@ -155,7 +238,7 @@ def evaluate(path: str | Path, episodes: int | None = None, *, checkpoint_file: 
     checkpoint (file, step) and seed they measure."""
     ckpt = find_checkpoint(path, checkpoint_file)
     payload = checkpoint.load(ckpt)
-    spec, cfg, policy = _from_payload(payload, device)
+    spec, cfg, policy = _from_payload(payload, device, ckpt)
     episodes = episodes if episodes is not None else max(cfg.eval_episodes, 1)
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")

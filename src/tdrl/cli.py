@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,12 @@ EXAMPLES = """examples:
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse whose errors are one-line UserErrors instead of usage dumps."""
+    """argparse whose errors are one-line UserErrors instead of usage dumps, and which takes
+    no abbreviations: `--checkpoint F.pt` must not quietly become `--checkpoint-every`."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         raise UserError(f"{message}; see `{self.prog} --help`")
@@ -235,6 +241,16 @@ def cmd_export(argv: list[str]) -> int:
     return 0
 
 
+def _ignore_file_size_signal() -> None:
+    """Past `ulimit -f` the kernel sends SIGXFSZ, whose default action kills the process
+    without a message; ignored, the write fails with EFBIG instead, which tdrl reports like a
+    full disk (and a checkpoint write leaves the previous checkpoint intact)."""
+    import threading
+
+    if hasattr(signal, "SIGXFSZ") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "plot": cmd_plot, "list": cmd_list,
             "export": cmd_export, "grasp": cmd_grasp, "sweep": cmd_sweep, "report": cmd_report}
 
@@ -250,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tdrl {__version__}")
         return 0
     command = COMMANDS.get(argv[0])
+    _ignore_file_size_signal()
     try:
         if command is None:
             raise UserError(f"unknown command '{argv[0]}'{did_you_mean(argv[0], COMMANDS)}; "
@@ -257,13 +274,13 @@ def main(argv: list[str] | None = None) -> int:
         return command(argv[1:])
     except UserError as e:
         print(f"tdrl: error: {e}", file=sys.stderr)
-        return 2
+        return getattr(e, "exit_code", 2)  # 130 / 143 after SIGINT / SIGTERM
     except OSError as e:  # `train` says how to resume; any other command can simply rerun
         if e.errno not in DISK_FULL_ERRNOS:
             raise
         from tdrl.checkpoint import disk_full_message  # torch only when it is needed
 
         what = f"could not write '{e.filename or 'output'}'"
-        print(f"tdrl: error: {disk_full_message(what)}", file=sys.stderr)
+        print(f"tdrl: error: {disk_full_message(what, None, e.errno)}", file=sys.stderr)
         return 2
 

@@ -56,8 +56,9 @@ class RunConfig:
     """Evaluate every this many steps (0: only at the end)."""
     log_every: int = 1_000
     """Log metrics every this many steps."""
-    checkpoint_every: int = 50_000
-    """Checkpoint every this many steps (0: only at the end)."""
+    checkpoint_every: int | None = None
+    """Checkpoint every this many steps (null: every tenth of total_steps, so a crash loses at
+    most a tenth of the run; 0: only at the end)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.env, str) or not self.env:
@@ -67,9 +68,17 @@ class RunConfig:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}; "
                                   f"pass --{flag(name)} N")
         for name in ("eval_episodes", "eval_every", "checkpoint_every", "seed"):
-            if getattr(self, name) < 0:
+            if (getattr(self, name) or 0) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}; "
                                   f"pass --{flag(name)} 0 or more")
+
+
+    @property
+    def checkpoint_interval(self) -> int:
+        """checkpoint_every, with null resolved to a tenth of total_steps."""
+        if self.checkpoint_every is None:
+            return max(self.total_steps // 10, 1)
+        return self.checkpoint_every
 
 
 @dataclass(frozen=True)
@@ -320,6 +329,8 @@ def coerce(name: str, value: Any, hint: Any) -> Any:
             if isinstance(value, float) and value.is_integer():
                 raise ConfigError(f"{name} must be an integer, got {value!r}; write {int(value)}")
             raise ConfigError(f"{name} must be an integer, got {value!r}")
+        if not -(2**63) <= value < 2**63:  # numpy, torch and TensorBoard steps are 64-bit
+            raise ConfigError(f"{name} must be below 2**63 (a 64-bit integer), got {value}")
         return value
     if hint is float:
         if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string

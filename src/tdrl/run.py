@@ -278,10 +278,10 @@ class Run:
                 raise CheckpointError(
                     f"run '{run_dir}' has no intact checkpoint to resume from ({skipped[0][1]}); "
                     f"start it again without --resume")
-            if latest is None:
-                raise CheckpointError(
-                    f"run '{run_dir}' has no checkpoint to resume from; start it again without --resume"
-                )
+            if latest is None:  # killed before its first checkpoint: nothing to lose, start over
+                print(f"run '{run_dir}' has no checkpoint yet; training it from step 0",
+                      file=sys.stderr)
+                return cls(algo, cfg, Path(run_dir), progress_enabled=progress)
             if skipped:
                 print(checkpoint.skipped_warning(skipped, latest), file=sys.stderr)
             payload = checkpoint.load(latest, algo=algo)
@@ -328,12 +328,20 @@ class Run:
                 self.logger.flush()
                 raise non_finite(step, key, "loss", self.dir)
 
+    @property
+    def stop_requested(self) -> bool:
+        """Whether SIGINT / SIGTERM arrived since the run started."""
+        return self.signals.received is not None
+
     def check_stop(self, step: int, state: Callable[[], dict[str, Any]]) -> None:
         """At a safe point of the loop: after SIGINT / SIGTERM, checkpoint and stop."""
-        signum = self.signals.received
-        if signum is None:
-            return
-        path = self.save_checkpoint(step, state())
+        if self.stop_requested:
+            self.stop(step, state())
+
+    def stop(self, step: int, state: dict[str, Any]) -> None:
+        """Write `state` as a checkpoint and stop with the signal's exit code (130 / 143)."""
+        signum = self.signals.received or signal.SIGINT
+        path = self.save_checkpoint(step, state)
         name = signal.Signals(signum).name
         raise Interrupted(f"{name} at step {step}: saved {path}; continue with: "
                           f"tdrl train --resume {self.dir}", signum)

@@ -15,7 +15,6 @@ Switches give the paper's ablations (benchmarks/ga_ddpg_ablations.py).
 from __future__ import annotations
 
 import shutil
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from tdrl.evaluation import episode_seed, evaluate_policy
 from tdrl.grasp_data import GraspReplay, MixedSampler, rollout
 from tdrl.logger import Progress
 from tdrl.pointnet import GraspActor
-from tdrl.run import Run
+from tdrl.run import EpisodeStats, Every, Run
 from tdrl.utils import resolve_device, rng_state, seed_everything, set_rng_state
 
 
@@ -177,11 +176,6 @@ def online_episode(t: Training, stats: dict[str, list[float]]) -> int:
     return len(ep)
 
 
-def next_multiple(step: int, every: int) -> int:
-    """The first multiple of `every` after `step` (0: never)."""
-    return (step // every + 1) * every if every else 0
-
-
 def next_round(cfg: Config, after: int) -> int:
     """The first validation round (select_from + k · select_every) after step `after`."""
     if after < cfg.select_from:
@@ -195,39 +189,36 @@ def online_phase(t: Training, run: Run) -> int:
     cfg, agent, step = t.cfg, t.agent, run.start_step
     sampler = MixedSampler(t.d_expert, t.d_online, cfg.online_fraction)
     progress = run.progress(cfg.total_steps)
-    next_log, next_ckpt = next_multiple(step, cfg.log_every), next_multiple(step, cfg.checkpoint_every)
+    every_log, every_ckpt = Every(cfg.log_every), Every(cfg.checkpoint_interval)
     # no periodic evaluation without episodes to evaluate (a preset's eval_every, --eval-episodes 0)
-    next_eval = next_multiple(step, cfg.eval_every) if cfg.eval_episodes else 0
+    every_eval = Every(cfg.eval_every if cfg.eval_episodes else 0)
     # rounds due before a checkpoint ran before it was saved, so a resume goes on from the last
     next_select = next_round(cfg, t.counters.get("selected_at", -1))
     stats: dict[str, list[float]] = {k: [] for k in (
         "train/episode_return", "train/episode_length", "train/learner_success",
         "train/expert_success")}
-    t0, step0, info = time.perf_counter(), step, {}
+    clock, info = EpisodeStats(step), {}
     while step < cfg.total_steps:
         n_steps = online_episode(t, stats) if cfg.online else min(25, cfg.total_steps - step)
-        step += n_steps
+        prev, step = step, step + n_steps
         t.counters["update_credit"] += cfg.updates_per_step * n_steps
         while t.counters["update_credit"] >= 1.0:
             info |= agent.update(sampler.sample(cfg.batch_size))  # keep the last actor losses too
             t.counters["update_credit"] -= 1.0
-        if step >= next_log:
-            next_log += cfg.log_every
+        if every_log.due(prev, step):
             metrics: dict[str, Any] = {k: float(np.mean(v)) for k, v in stats.items() if v}
-            metrics["charts/sps"] = (step - step0) / (time.perf_counter() - t0)
-            run.log(step, metrics | info)
+            run.log(step, metrics | info | clock.metrics(step))  # + charts/sps, process_time
             progress.update(step, **{k: v for k, v in metrics.items() if "success" in k})
             stats = {k: [] for k in stats}
-        if next_eval and step >= next_eval:
-            next_eval += cfg.eval_every
+        if every_eval.due(prev, step):
             run.log(step, evaluate(cfg, agent, cfg.eval_episodes))
         if cfg.select_episodes and step >= next_select:
             next_select = next_round(cfg, step)
             run.log(step, select(cfg, agent, step))
             t.counters["selected_at"] = step
-        if next_ckpt and step >= next_ckpt:
-            next_ckpt += cfg.checkpoint_every
+        if every_ckpt.due(prev, step):
             run.save_checkpoint(step, t.state())
+        run.check_stop(step, t.state)  # SIGINT / SIGTERM: checkpoint at this episode's end
     progress.close()
     return step
 

@@ -68,7 +68,7 @@ def ppo_loss(cfg: Config, policy: Any, value: torch.nn.Module, obs: torch.Tensor
 
 
 @dataclass(frozen=True)
-@run_defaults(total_steps=1_000_000, log_every=2_048, checkpoint_every=100_000)
+@run_defaults(total_steps=1_000_000, log_every=2_048)
 class Config(OnPolicyConfig):
     batch_size: int = 64
     """Minibatch size of the gradient steps."""

@@ -21,7 +21,7 @@ from tdrl.envs.model import TabularModel, grid_shape, tabular_model
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy, episode_seed, evaluate_policy
 from tdrl.plotting import FULL_PICTURE_SIDE, goal_cells, grid_table, plot_values_and_policy
-from tdrl.run import Every, Run
+from tdrl.run import EpisodeStats, Every, Run
 from tdrl.utils import linear_schedule, rng_state, seed_everything, set_rng_state
 
 # ---- the math ----------------------------------------------------------------------------
@@ -95,7 +95,7 @@ class QIterationConfig(RunConfig):
 
 
 @dataclass(frozen=True)
-@run_defaults(env="tdrl/GridWorld-v0", total_steps=50_000, checkpoint_every=10_000)
+@run_defaults(env="tdrl/GridWorld-v0", total_steps=50_000)
 class QLearningConfig(RunConfig):
     gamma: float = 0.9
     """Discount factor γ."""
@@ -137,17 +137,20 @@ def train_q_iteration(cfg: QIterationConfig, run: Run) -> dict[str, Any]:
     residuals: list[float] = list(state["residuals"]) if state else []
     progress = run.progress(cfg.total_steps, "q_iteration")
     sweep = run.start_step
-    every_log, every_ckpt = Every(cfg.log_every), Every(cfg.checkpoint_every)
+    every_log, every_ckpt = Every(cfg.log_every), Every(cfg.checkpoint_interval)
+    clock = EpisodeStats(sweep)  # the charts/* columns every algorithm logs
     done = bool(residuals) and residuals[-1] < cfg.tol
     sweeps = q_iteration_sweeps(model, cfg.gamma, cfg.tol, Q)
     for Q, residual in itertools.islice(sweeps, 0 if done else cfg.total_steps - sweep):
         residuals.append(residual)
         sweep += 1
         if every_log.due(sweep - 1, sweep) or residual < cfg.tol:
-            run.log(sweep, {"dp/bellman_residual": residual})
+            run.log(sweep, {"dp/bellman_residual": residual, **clock.metrics(sweep)})
         progress.update(sweep, residual=residual)
         if every_ckpt.due(sweep - 1, sweep):
             run.save_checkpoint(sweep, {"Q": Q, "residuals": residuals})
+        if run.stop_requested:  # SIGINT / SIGTERM: checkpoint, then stop
+            run.stop(sweep, {"Q": Q, "residuals": residuals})
     progress.close()
     run.save_checkpoint(sweep, {"Q": Q, "residuals": residuals})
     converged = bool(residuals) and residuals[-1] < cfg.tol
@@ -182,7 +185,8 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
         recent_returns, recent_lengths = run.resume_state["recent"]
         set_rng_state(rng, run.resume_state["rng"])
 
-    every_log, every_ckpt, ckpt_due = Every(cfg.log_every), Every(cfg.checkpoint_every), False
+    every_log, every_ckpt, ckpt_due = Every(cfg.log_every), Every(cfg.checkpoint_interval), False
+    clock = EpisodeStats(step)  # the charts/* columns every algorithm logs
     progress = run.progress(cfg.total_steps, "q_learning")
     while step < cfg.total_steps:
         # seeding every reset from (seed, episode) makes a resumed run replay exactly
@@ -212,7 +216,7 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
                     recent_returns, recent_lengths = [], []
                 if Q_star is not None:
                     metrics["train/q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
-                run.log(step, metrics)
+                run.log(step, metrics | clock.metrics(step))
             progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
         if done:
             episode += 1
@@ -222,6 +226,9 @@ def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
             ckpt_due = False
             run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng,
                                                         recent_returns, recent_lengths))
+        if run.stop_requested:  # SIGINT / SIGTERM: checkpoint, then stop
+            run.stop(step, _q_learning_state(Q, visits, episode, rng, recent_returns,
+                                             recent_lengths))
     progress.close()
     run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng, recent_returns,
                                                 recent_lengths))

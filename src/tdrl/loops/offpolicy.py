@@ -8,8 +8,9 @@ replay memory, and its `update` is the paper's inner loop. The loop owns the sch
 Resume. With `num_envs == 1` every episode's reset is seeded from (seed, episode), and periodic
 checkpoints are written only at episode ends, holding the agent (networks, optimisers, replay),
 the loop's counters and every RNG state: a resumed CPU run then repeats the uninterrupted one
-exactly, evaluations and best.pt included. With several envs a checkpoint is taken mid-episode
-and the resumed run continues from fresh resets.
+exactly, evaluations and best.pt included. With several envs, and for the checkpoint written on
+SIGINT / SIGTERM, the checkpoint is taken mid-episode and the resumed run continues from fresh
+resets (the cut episodes end as truncations).
 """
 
 from __future__ import annotations
@@ -26,7 +27,15 @@ from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
 from tdrl.evaluation import Policy, episode_seed
-from tdrl.run import EpisodeStats, Every, Run, rng_states, set_rng_states
+from tdrl.run import (
+    EpisodeStats,
+    Every,
+    Run,
+    check_env_values,
+    non_finite,
+    rng_states,
+    set_rng_states,
+)
 from tdrl.utils import flush_denormals, resolve_device, seed_everything
 
 
@@ -120,7 +129,7 @@ class _Loop:
         self.make_eval_env = make_eval_env or (lambda: make_env(cfg.env, **cfg.env_kwargs))
         self.agent = make_agent(self.envs, self.device)
         self.every_update, self.every_log = Every(update_every), Every(cfg.log_every)
-        self.every_eval, self.every_ckpt = Every(cfg.eval_every), Every(cfg.checkpoint_every)
+        self.every_eval, self.every_ckpt = Every(cfg.eval_every), Every(cfg.checkpoint_interval)
         self.step, self.episode, self.n_updates = run.start_step, 0, 0
         self.stats = EpisodeStats(self.step)
         self.scores: list[float] = []
@@ -161,11 +170,14 @@ class _Loop:
         """Lines 4–8 for all envs; returns the next observation and whether env 0's episode
         ended (single-env runs reset it here, seeded)."""
         act = self.act(obs)
+        if act.dtype.kind == "f" and not np.isfinite(act).all():  # a diverged actor, not the env
+            raise non_finite(self.step, "the policy's action", "parameters", self.run_.dir)
         # lines 5–7: execute, observe, store; s' is the true final obs where an episode ended,
         # and only termination sets d = 1 (a time-limit truncation still bootstraps)
         next_obs, rew, terminated, truncated, infos = self.envs.step(self.agent.to_env(act))
-        self.agent.store(obs, act, rew, real_next_obs(next_obs, infos), terminated, truncated,
-                         next_obs)
+        real_next = real_next_obs(next_obs, infos)
+        check_env_values(self.step, rew, real_next, self.run_.dir)  # never store a NaN
+        self.agent.store(obs, act, rew, real_next, terminated, truncated, next_obs)
         self.stats.add(finished_episodes(infos))
         self.scores += game_scores(infos)
         ended = bool(terminated[0] or truncated[0])
@@ -220,6 +232,7 @@ class _Loop:
                 run.save_checkpoint(self.step, self.state())
             progress.update(self.step, ret=run.last_logged.get("train/episode_return",
                                                                float("nan")))
+            run.check_stop(self.step, self.state)  # SIGINT / SIGTERM: checkpoint, then stop
         progress.close()
         self.envs.close()
         run.save_checkpoint(self.step, self.state())

@@ -25,7 +25,7 @@ from tdrl.config import OnPolicyConfig
 from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces, check_spaces
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
-from tdrl.run import EpisodeStats, Every, Run, rng_states, set_rng_states
+from tdrl.run import EpisodeStats, Every, NonFiniteError, Run, rng_states, set_rng_states
 from tdrl.utils import flush_denormals, seed_everything
 
 Tensor = torch.Tensor
@@ -86,7 +86,7 @@ def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolic
     if not agent.complete_episodes:
         collector.reset(iteration)  # fixed-length rollouts continue episodes across updates
     every_log, every_eval = Every(cfg.log_every), Every(cfg.eval_every)
-    every_ckpt = Every(cfg.checkpoint_every)
+    every_ckpt = Every(cfg.checkpoint_interval)
     progress = run.progress(cfg.total_steps, desc)
     while step < cfg.total_steps:
         if agent.complete_episodes:
@@ -103,6 +103,7 @@ def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolic
         progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
         if every_ckpt.due(prev, step):
             run.save_checkpoint(step, state())
+        run.check_stop(step, state)  # SIGINT / SIGTERM: checkpoint, then stop
     progress.close()
     envs.close()
     run.save_checkpoint(step, state())
@@ -238,7 +239,13 @@ class Collector:
         t = 0
         while True:
             act = draw(obs, generator)
+            if act.is_floating_point() and not bool(torch.isfinite(act).all()):
+                raise NonFiniteError("the policy's action is not finite; lower the learning rate "
+                                     "(--lr) or clip gradients (--max-grad-norm)")
             raw_next, rew, term, trunc, infos = self.envs.step(self.env_action(act))
+            if not np.isfinite(rew).all() or not np.isfinite(raw_next).all():
+                raise NonFiniteError("the env returned a non-finite reward or observation during "
+                                     "a rollout; check the env (nothing was trained on it)")
             trunc = trunc & ~term
             ended = term | trunc
             if value is not None and trunc.any():
