@@ -61,7 +61,8 @@ GROUP_PAGES = {"dqn": "results/dqn.md", "offpolicy": "results/offpolicy.md", "pg
                "tabular": "tabular.md"}
 GROUP_TITLES = {"tabular": "Tabular methods", "dqn": "DQN", "offpolicy": "DDPG, TD3, SAC",
                 "pg": "Policy gradients (VPG, PPO)", "grasp_env": "Grasping environment and expert",
-                "grasp": "Grasping variants (object motion, object sets)", "ga_ddpg": "GA-DDPG"}
+                "grasp": "Grasping variants (object motion, object sets)", "ga_ddpg": "GA-DDPG",
+                "sweep": "Hyper-parameter sweeps"}
 
 
 def decimals(x: float) -> int:
@@ -83,7 +84,9 @@ def value(r: dict[str, Any]) -> str:
         text += f" of {of}"
     if r["se"] is not None:
         places = decimals(r["value"])
-        text += f" ± {number(r['se'], places if places else None)}"
+        if places == 0:
+            places = 0 if abs(r["se"]) >= 1 else 1
+        text += f" ± {number(r['se'], places)}"
     if "%" in r["metric"] and of is None:
         text += " %"
     elif "ratio" in r["metric"]:
