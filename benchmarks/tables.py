@@ -114,6 +114,7 @@ def group_table(records: list[dict[str, Any]]) -> str:
     head = ["what", "metric", "result", "seed 0 / 1 / 2" if per_seed else "seeds", "episodes", "time",
             "CPU", "date"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    records = sorted(records, key=lambda r: (r["cpu"], r["id"]))  # rows of one CPU together
     for r in records:
         lines.append("| " + " | ".join(cell(c) for c in [
             r["title"], r["metric"], f"**{value(r)}**", seeds(r),
