@@ -62,9 +62,13 @@ def test_help_lists_every_field_with_doc_and_default(capsys):
     code, out, _ = run_cli(capsys, "train", "q_learning", "--help")
     assert code == 0
     for flag in ("--env", "--total-steps", "--lr-schedule", "--eps-start", "--checkpoint-every",
-                 "--device", "--num-envs", "--eval-episodes", "--log-every", "--seed"):
+                 "--eval-episodes", "--log-every", "--seed"):
         assert flag in out
+    # tabular methods do not offer the torch fields they would ignore
+    assert "--device" not in out and "--num-envs" not in out
     assert "Step size α" in out and "(default: 0.9)" in out
+    code, out, _ = run_cli(capsys, "train", "sac", "--help")
+    assert code == 0 and "--device" in out and "--num-envs" in out and "--precision" in out
 
 
 def test_train_eval_json_plot_list(capsys):
