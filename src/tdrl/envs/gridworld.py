@@ -76,20 +76,19 @@ class GridWorld(gym.Env):
         moved = np.stack([np.clip(row + d_row, 0, n_rows - 1) * n_cols + np.clip(col + d_col, 0, n_cols - 1)
                           for d_row, d_col in MOVES])  # (4, S)
         moved[:, goal] = goal  # absorbing; its value is zero through the terminal mask
-        n_actions = len(MOVES)
+        n_actions, n_states = moved.shape
         if self.slip == 0.0:  # one successor per (s, a): where a leads
-            P = Transitions(np.ascontiguousarray(moved.T)[None], np.ones((1, moved.shape[1], n_actions)),
-                            moved.shape[1])
+            P = Transitions(moved.T[None], np.ones((1, n_states, n_actions)), n_states)
         else:
             # successor k of (s, a) is where move k leads: the intended move with probability
             # 1 − slip, plus slip / 4 for each of the four uniformly drawn ones. Neither array
             # depends on both s and a, so both are broadcast views (no (4, S, 4) copies).
             k = np.arange(n_actions)[:, None]
             prob = self.slip / n_actions + (1.0 - self.slip) * (k == np.arange(n_actions)[None, :])
-            P = Transitions(np.broadcast_to(moved[:, :, None], (n_actions, moved.shape[1], n_actions)),
-                            np.broadcast_to(prob[:, None, :], (n_actions, moved.shape[1], n_actions)),
-                            moved.shape[1])
-        terminal = np.zeros(moved.shape[1], dtype=bool)
+            shape = (n_actions, n_states, n_actions)  # (K, S, A)
+            P = Transitions(np.broadcast_to(moved[:, :, None], shape),
+                            np.broadcast_to(prob[:, None, :], shape), n_states)
+        terminal = np.zeros(n_states, dtype=bool)
         terminal[goal] = True
         r = P @ terminal.astype(float)  # r(s, a) = P(goal|s, a): reward 1 for entering the goal
         r[goal] = 0.0  # the goal's self-loop is not an entry

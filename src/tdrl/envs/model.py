@@ -10,6 +10,7 @@ states and no segment reductions. Duplicated successors are allowed; their proba
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -18,23 +19,43 @@ import numpy as np
 from tdrl.errors import UserError
 
 
-class Transitions(NamedTuple):
-    """P(s'|s, a) as K successor lists; `P @ V` is Σ_s' P(s'|s, a) V(s'), of shape (S, A)."""
+@dataclass(frozen=True)
+class Transitions:
+    """P(s'|s, a) as K successor lists; `P @ V` is Σ_s' P(s'|s, a) V(s'), of shape (S, A).
+
+    Arrays indexed by (s, a) are kept action-major in memory (each action's S values
+    contiguous, as in a Fortran-ordered (S, A) array): sums and maxima over the few actions are
+    then a handful of contiguous passes, where a C-ordered (S, A) array makes NumPy reduce 10⁶
+    rows of 4 one by one, ~40× slower.
+    """
 
     next_state: np.ndarray  # (K, S, A) intp: the k-th successor s' of (s, a)
     prob: np.ndarray  # (K, S, A) float64: its probability (0 for padding)
     n_next: int  # S', the number of states a successor index can name
 
-    def __matmul__(self, V: np.ndarray) -> np.ndarray:
+    def __post_init__(self) -> None:
+        if self.next_state.shape != self.prob.shape or self.next_state.ndim != 3:
+            raise ValueError(f"next_state {self.next_state.shape} and prob {self.prob.shape} must "
+                             f"be (K, S, A) arrays of one shape")
         # intp indices: NumPy gathers with int32 ones several times slower (it casts them first)
-        out = self.prob[0] * V[self.next_state[0]]  # (S, A)
-        for k in range(1, len(self.prob)):
-            out += self.prob[k] * V[self.next_state[k]]
-        return out
+        object.__setattr__(self, "next_state", _action_major(self.next_state, np.intp))
+        object.__setattr__(self, "prob", _action_major(self.prob, np.float64))
+
+    def __matmul__(self, V: np.ndarray) -> np.ndarray:
+        nxt, prob = _by_action(self.next_state), _by_action(self.prob)  # (K, A, S) views
+        out = _gather(V, nxt[0])
+        out *= prob[0]
+        for k in range(1, len(prob)):
+            term = _gather(V, nxt[k])
+            term *= prob[k]
+            out += term
+        return out.T  # (S, A), action-major like every (s, a) array of the model
 
     def masked(self, keep: np.ndarray) -> Transitions:
         """P(s'|s, a) · keep(s'): the same successors, with the mass into states not kept removed."""
-        return Transitions(self.next_state, self.prob * keep[self.next_state], self.n_next)
+        nxt, prob = _by_action(self.next_state), _by_action(self.prob)
+        kept = np.stack([prob[k] * keep[nxt[k]] for k in range(len(prob))])  # (K, A, S)
+        return Transitions(self.next_state, kept.transpose(0, 2, 1), self.n_next)
 
     def dense(self) -> np.ndarray:
         """The (S, A, S') array, for small models (tests, hand-made MDPs)."""
@@ -57,13 +78,33 @@ class Transitions(NamedTuple):
         # non-zeros first (stable: in increasing s'), then the padding, which gets probability 0
         order = np.argsort(P <= 0, axis=2, kind="stable")[..., :K]  # (S, A, K)
         prob = np.take_along_axis(P, order, axis=2)
-        return cls(np.ascontiguousarray(order.transpose(2, 0, 1)).astype(np.intp),
-                   np.ascontiguousarray(prob.transpose(2, 0, 1)), int(P.shape[2]))
+        return cls(order.transpose(2, 0, 1), prob.transpose(2, 0, 1), int(P.shape[2]))
 
     @property
     def nbytes(self) -> int:
         """Bytes held by the arrays (a broadcast view holds only its base's)."""
-        return sum(_held_bytes(x) for x in (self.next_state, self.prob))
+        return _held_bytes(self.next_state) + _held_bytes(self.prob)
+
+
+def _by_action(x: np.ndarray) -> np.ndarray:
+    return x.transpose(0, 2, 1)  # (K, S, A) → (K, A, S): a C-ordered view for action-major data
+
+
+def _action_major(x: np.ndarray, dtype: type) -> np.ndarray:
+    """x (K, S, A) with each (a) row of S contiguous; broadcast views (stride 0) stay views."""
+    x = np.asarray(x)
+    view = _by_action(x)
+    if x.dtype == dtype and view.strides[-1] in (0, x.itemsize):
+        return x
+    return _by_action(np.ascontiguousarray(view, dtype=dtype))
+
+
+def _gather(V: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """V[nxt] for an (A, S) index array; one gather of S where nxt repeats a row for every action
+    (a broadcast view, as in a slippery grid whose successors don't depend on a)."""
+    if nxt.strides[0] == 0:
+        return np.repeat(V[nxt[0]][None, :], len(nxt), axis=0)
+    return V[nxt]
 
 
 class TabularModel(NamedTuple):
@@ -79,7 +120,7 @@ class TabularModel(NamedTuple):
         (S, A, S') P is converted to successor lists)."""
         if isinstance(P, np.ndarray):
             P = Transitions.from_dense(P)
-        return cls(P=P, r=r, terminal=terminal, P_cont=P.masked(~terminal))
+        return cls(P=P, r=np.asfortranarray(r), terminal=terminal, P_cont=P.masked(~terminal))
 
     @property
     def nbytes(self) -> int:
@@ -117,7 +158,7 @@ def model_from_toy_text(P: dict[int, dict[int, list[tuple[Any, ...]]]], n_states
                     prob_cont[k, s, a] = p
                     entered[s_next] |= p > 0
     # termination is per transition (Taxi's drop-off state is also reachable without ending)
-    return TabularModel(P=Transitions(next_state, prob, n_states), r=reward,
+    return TabularModel(P=Transitions(next_state, prob, n_states), r=np.asfortranarray(reward),
                         terminal=ends & ~entered,
                         P_cont=Transitions(next_state, prob_cont, n_states))
 
