@@ -15,6 +15,7 @@ resets (the cut episodes end as truncations).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -215,6 +216,7 @@ class _Loop:
         cfg, run = self.cfg, self.run_
         obs = self.reset()
         progress = run.progress(cfg.total_steps, run.algo)
+        t0, cpu0, step0 = time.perf_counter(), time.process_time(), self.step
         ckpt_due = False  # single env: a due checkpoint waits for the episode's end
         while self.step < cfg.total_steps:
             prev = self.step
@@ -236,8 +238,12 @@ class _Loop:
         progress.close()
         self.envs.close()
         run.save_checkpoint(self.step, self.state())
-        summary: dict[str, Any] = {"steps": self.step, "episodes": self.episode,
-                                   "updates": self.n_updates}
+        steps = self.step - step0
+        summary: dict[str, Any] = {
+            "steps": self.step, "episodes": self.episode, "updates": self.n_updates,
+            "sps": steps / max(time.perf_counter() - t0, 1e-9),
+            # per second of this process's CPU time: what other jobs on the machine barely move
+            "cpu_sps": steps / max(time.process_time() - cpu0, 1e-9)}
         if cfg.eval_episodes:
             summary |= self.evaluate()
         return summary | run.best_summary()
