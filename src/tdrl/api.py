@@ -197,8 +197,11 @@ def _raised_applying_state(error: BaseException) -> bool:
 
 
 def _mismatch(path: Path | str, error: BaseException) -> CheckpointError:
-    text = str(error).strip()
-    first = text.splitlines()[0] if text else ""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    first = lines[0] if lines else ""
+    if first.endswith(":") and len(lines) > 1:  # load_state_dict: "Error(s) in ...:" then what
+        first = f"{first} {lines[1]}"
+    first = first if len(first) <= 240 else first[:237] + "..."
     detail = f"{type(error).__name__}: {first}" if first else type(error).__name__
     return CheckpointError(f"checkpoint {path} does not match this config ({detail}); resume "
                            f"with the run's own config or start a new run")

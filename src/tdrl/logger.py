@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 import sys
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +23,43 @@ def as_float(value: Any) -> float:
     if isinstance(value, torch.Tensor):
         return float(value.detach().float().mean().cpu())
     return float(value)
+
+
+def _row_step(row: dict[str | None, Any]) -> int | None:
+    """A row's step, or None when it has none that parses (or has stray extra fields)."""
+    if None in row:  # more fields than the header: a line glued to another
+        return None
+    value = _number(row.get("step"))
+    return int(value) if value is not None and value >= 0 else None
+
+
+def _number(text: Any) -> float | None:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _quiet_event_writer_threads() -> None:
+    """TensorBoard writes events on a background thread; when that write fails (ENOSPC), the
+    thread dies and Python prints its traceback, then the same error is raised again in the
+    training thread at the next add_scalar/flush/close, where tdrl turns it into one line. The
+    first copy is only noise above that line, so it is not printed. Checked at every logger:
+    whoever replaced threading.excepthook since (a test runner, a notebook) is wrapped too."""
+    if getattr(threading.excepthook, "_tdrl_quiet", False):
+        return
+    from tensorboard.summary.writer.event_file_writer import _AsyncWriterThread
+
+    previous = threading.excepthook
+
+    def hook(args: threading.ExceptHookArgs) -> None:
+        if isinstance(args.thread, _AsyncWriterThread) and isinstance(args.exc_value, OSError):
+            return  # re-raised by the writer in the thread that logs
+        previous(args)
+
+    hook._tdrl_quiet = True  # type: ignore[attr-defined]
+    threading.excepthook = hook
 
 
 class MetricsLogger:
@@ -38,10 +76,16 @@ class MetricsLogger:
         self.time_offset = 0.0
         if resume_step is not None and self.path.exists():
             self._load_until(resume_step)
+        elif resume_step:
+            print(f"warning: {self.path} is missing; the metrics history before step "
+                  f"{resume_step} is gone and the file restarts at the resumed step",
+                  file=sys.stderr)
         self.start = time.perf_counter() - self.time_offset
         self.writer = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
+
+            _quiet_event_writer_threads()
 
             # purge_step drops events logged after the checkpoint we resume from
             purge = None if resume_step is None else resume_step + 1
@@ -49,13 +93,33 @@ class MetricsLogger:
         self._rewrite()
 
     def _load_until(self, step: int) -> None:
-        with self.path.open(newline="") as f:
-            reader = csv.DictReader(f)
-            self.columns = list(reader.fieldnames or self.columns)
-            # rows after the checkpoint are replayed by the resumed run, so they go
-            self.rows = [r for r in reader if int(float(r["step"])) <= step]
-        if self.rows and self.rows[-1].get("wall_time"):
-            self.time_offset = float(self.rows[-1]["wall_time"])
+        """Keep the rows up to the checkpoint's step; rows that do not parse (a garbage or
+        half-written line, an empty step) are dropped with one warning, not a traceback."""
+        bad: list[int] = []
+        try:
+            with self.path.open(newline="", errors="replace") as f:
+                reader = csv.DictReader(f)
+                columns = list(reader.fieldnames or [])
+                if columns[:1] != ["step"] or any(c is None or not c.strip() for c in columns):
+                    print(f"warning: {self.path} has no valid header (step,wall_time,...); its "
+                          f"rows are dropped and the file restarts at step {step}", file=sys.stderr)
+                    return
+                self.columns = columns
+                for row in reader:
+                    at = _row_step(row)
+                    if at is None:
+                        bad.append(reader.line_num)
+                    elif at <= step:  # rows after the checkpoint are replayed by the resumed run
+                        self.rows.append({k: v for k, v in row.items() if k in columns})
+        except csv.Error as e:  # e.g. a NUL byte: keep what was read before it
+            print(f"warning: {self.path} is unreadable past line {reader.line_num} ({e}); "
+                  f"the rows after it are dropped", file=sys.stderr)
+        if bad:
+            print(f"warning: {self.path}: skipped {len(bad)} unparsable row"
+                  f"{'s' if len(bad) > 1 else ''} (line {', '.join(map(str, bad[:5]))}"
+                  f"{', ...' if len(bad) > 5 else ''})", file=sys.stderr)
+        offsets = (_number(row.get("wall_time")) for row in reversed(self.rows))
+        self.time_offset = next((t for t in offsets if t is not None), 0.0)
 
     def _rewrite(self) -> None:
         tmp = self.path.with_suffix(".csv.tmp")
@@ -91,6 +155,15 @@ class MetricsLogger:
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+
+
+def format_duration(seconds: float) -> str:
+    """H:MM:SS, with whole days in front past 24 h ('3d 04:05:06'); any size, no wrap-around."""
+    total = int(max(seconds, 0.0))
+    days, rest = divmod(total, 86_400)
+    hours, rest = divmod(rest, 3_600)
+    clock = f"{hours:02d}:{rest // 60:02d}:{rest % 60:02d}"
+    return f"{days}d {clock}" if days else clock
 
 
 class Progress:
@@ -132,7 +205,7 @@ class Progress:
                  f"{rate:.0f} steps/s"]
         parts += [f"{k} {v:.3g}" for k, v in self.info.items()]
         if math.isfinite(eta):
-            parts.append(f"ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}")
+            parts.append(f"ETA {format_duration(eta)}")
         return " | ".join(parts)
 
     def close(self) -> None:

@@ -191,6 +191,26 @@ def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.
         raise UserError(f"env '{env_id}' needs the missing package '{e.name}'; run: {hint}") from e
     except (gym.error.Error, TypeError, ValueError) as e:
         raise UserError(f"cannot make env '{env_id}' with {kwargs or 'no kwargs'}: {e}") from e
+    except KeyError as e:  # an env looking a kwarg's value up in its own table (map_name=9x9)
+        raise UserError(bad_kwarg_message(env_id, kwargs, e)) from e
+
+
+def bad_kwarg_message(env_id: str, kwargs: dict[str, Any], error: KeyError) -> str:
+    """One line for a KeyError raised while making an env: the kwarg whose value it names."""
+    missing = error.args[0] if error.args else None
+    named = [k for k, v in kwargs.items() if k != "render_mode" and _same(v, missing)]
+    if named:
+        return (f"env '{env_id}' does not know {named[0]}={missing!r}; check --env-kwargs "
+                f"{named[0]}=... against the env's documentation")
+    return (f"cannot make env '{env_id}' with {kwargs or 'no kwargs'}: KeyError {missing!r}; "
+            f"check --env-kwargs against the env's documentation")
+
+
+def _same(value: Any, key: Any) -> bool:
+    try:
+        return bool(value == key)
+    except Exception:  # an array compared with a key, or the like
+        return False
 
 
 # ---- envs passed from Python, and checking the ones tdrl did not write -------------------
