@@ -5,6 +5,8 @@ from __future__ import annotations
 import errno
 import os
 import pickle
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -204,8 +206,15 @@ def test_stale_temp_files_are_removed(tmp_path: Path):
     path = checkpoint.save(tmp_path / "step_0000000001.pt", "dqn", 1, {}, {})
     stale = tmp_path / "step_0000000002.pt.k3j4h5.tmp"
     stale.write_bytes(b"half a checkpoint")
-    assert checkpoint.clean_stale_temp(tmp_path) == [stale]
-    assert not stale.exists() and path.exists()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    killed = tmp_path / f"step_0000000003.pt.{dead}.a1b2c3.tmp"  # its writer has exited
+    killed.write_bytes(b"half a checkpoint")
+    # a write under way in a process that still runs (here: this one) is left alone
+    in_flight = tmp_path / f"step_0000000004.pt.{os.getpid()}.d4e5f6.tmp"
+    in_flight.write_bytes(b"being written")
+    assert sorted(checkpoint.clean_stale_temp(tmp_path)) == sorted([stale, killed])
+    assert not stale.exists() and not killed.exists() and path.exists() and in_flight.exists()
 
 
 def test_a_checkpoint_missing_its_entries_is_one_line(tmp_path: Path):

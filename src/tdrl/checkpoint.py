@@ -75,7 +75,9 @@ def save(path: Path, algo: str, step: int, state: dict[str, Any], config: dict[s
         "config": _to_storable(config),
         "state": _to_storable(state),
     }
-    fd, tmp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    # the writer's PID in the name: clean_stale_temp must not remove a write still under way
+    fd, tmp_name = tempfile.mkstemp(prefix=f"{path.name}.{os.getpid()}.", suffix=".tmp",
+                                    dir=path.parent)
     try:
         os.chmod(tmp_name, umask_mode())
         with os.fdopen(fd, "w+b") as f:
@@ -311,23 +313,44 @@ def skipped_warning(skipped: list[tuple[Path, str]], used: Path) -> str:
 
 
 def _reason(message: str) -> str:
-    """'corrupt (...)' out of a verify() message, for a shorter warning."""
-    m = re.search(r"is (truncated or corrupt|corrupt) (\([^)]*\))", message)
-    return f"{m.group(1)} {m.group(2)}" if m else message
+    """What is wrong, out of a verify() message ('... is corrupt (WHAT); fix'), for a warning."""
+    m = re.search(r"is (?:truncated or corrupt|corrupt) \((.*)\); ", message)
+    return m.group(1) if m else message
 
 
 def clean_stale_temp(directory: Path) -> list[Path]:
     """Remove the `*.tmp` files that killed writes left in a checkpoint folder (a complete
-    checkpoint is never a .tmp: it is renamed into place). Returns what was removed."""
+    checkpoint is never a .tmp: it is renamed into place). A temporary file whose writer is
+    still running (its PID is in the name) stays: another process may be saving into the same
+    run at this moment. Returns what was removed."""
     removed = []
     for tmp in Path(directory).glob("*.tmp"):
-        if tmp.is_file():
+        if tmp.is_file() and not _writer_alive(tmp):
             try:
                 tmp.unlink()
             except OSError:
                 continue  # a folder tdrl cannot write is reported by ensure_writable
             removed.append(tmp)
     return removed
+
+
+_TMP_PID = re.compile(r"\.pt\.(\d+)\.[^.]*\.tmp$")
+
+
+def _writer_alive(tmp: Path) -> bool:
+    m = _TMP_PID.search(tmp.name)
+    if m is None:
+        return False  # no PID: not one of save()'s, or from before PIDs were in the name
+    pid = int(m.group(1))
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)  # signal 0: only asks whether the process exists
+    except (ProcessLookupError, OverflowError):
+        return False
+    except PermissionError:
+        return True  # exists, owned by another user
+    return True
 
 
 def ensure_writable(run_dir: Path) -> None:
