@@ -283,6 +283,16 @@ def test_replan_never_on_a_resting_object_is_the_closed_loop_expert() -> None:
         env.close()
 
 
+def test_handover_env_passes_the_gymnasium_checker() -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = PandaGraspEnv(num_points=32, motion="handover")
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()
+
+
 def test_bad_motion_and_replan_are_refused() -> None:
     with pytest.raises(ValueError, match="motion='shake' is unknown"):
         GraspConfig(motion="shake")

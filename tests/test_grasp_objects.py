@@ -164,3 +164,16 @@ def test_cli_objects_that_all_fail_exit_2_with_one_error_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2  # the file's warning and the error
     assert "broken.obj" in err[0] and err[1].startswith("tdrl grasp: error: objects=")
+
+
+def test_tdrl_eval_objects_flag_reaches_the_env(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from tdrl.cli import main
+
+    (tmp_path / "junk.obj").write_text("no mesh here\n")
+    shipped = Path(__file__).resolve().parents[1] / "pretrained" / "ga_ddpg"
+    rc = main(["eval", str(shipped), "--objects", str(tmp_path), "--episodes", "1"])
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert rc == 2 and len(err) >= 2, captured
+    assert "junk.obj" in err[-2] and err[-1].startswith("tdrl: error: objects=")
