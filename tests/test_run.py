@@ -18,7 +18,8 @@ from tdrl.logger import Progress
 
 def metric_rows(run_dir: Path) -> list[dict[str, str]]:
     with (run_dir / "metrics.csv").open() as f:
-        return [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
+        return [{k: v for k, v in row.items() if k != "wall_time" and not k.startswith("charts/")}
+                for row in csv.DictReader(f)]
 
 
 SLIPPERY = {"env": "tdrl/GridWorld-v0", "env_kwargs": {"slip": 0.2, "random_start": True},

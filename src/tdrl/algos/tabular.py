@@ -42,9 +42,10 @@ def q_iteration_sweeps(model: TabularModel, gamma: float, tol: float, Q: np.ndar
                        ) -> Iterator[tuple[np.ndarray, float]]:
     """Q_{k+1} = r + γ Σ_s' P(s'|s,a)(1 − d) max_a' Q_k(s', a') from Q, one (Q_{k+1}, residual
     max|Q_{k+1} − Q_k|) per sweep, until the residual falls below tol."""
+    diff = np.empty_like(model.r)  # one buffer for Q_{k+1} − Q_k: no 2 fresh (S, A) arrays a sweep
     while True:
         Q_next = bellman_backup(Q, model, gamma)
-        residual = float(np.abs(Q_next - Q).max())
+        residual = float(np.abs(np.subtract(Q_next, Q, out=diff), out=diff).max())
         Q = Q_next
         yield Q, residual
         if residual < tol:
@@ -165,83 +166,85 @@ def train_q_iteration(cfg: QIterationConfig, run: Run) -> dict[str, Any]:
 # ---- Q-learning --------------------------------------------------------------------------
 
 
+def epsilon_greedy(q_row: np.ndarray, eps: float, rng: np.random.Generator) -> int:
+    """A uniform action with probability ε, else argmax_a Q(s, a) with random tie-breaking
+    (with Q_0 = 0 a fixed argmax would never explore)."""
+    if rng.random() < eps:
+        return int(rng.integers(len(q_row)))
+    return int(rng.choice(np.flatnonzero(q_row == q_row.max())))
+
+
 def train_q_learning(cfg: QLearningConfig, run: Run) -> dict[str, Any]:
     env = make_env(cfg.env, **cfg.env_kwargs)
     _require_discrete(env, cfg.env)
-    n_states, n_actions = int(env.observation_space.n), int(env.action_space.n)
     rng = seed_everything(cfg.seed)
     env.action_space.seed(cfg.seed)
     model = _model_or_none(env)
     Q_star = q_iteration(model, cfg.gamma)[0] if model is not None else None
-
-    Q = np.zeros((n_states, n_actions))
-    visits = np.zeros((n_states, n_actions), dtype=np.int64)
-    step, episode = run.start_step, 0
-    recent_returns: list[float] = []  # episodes finished since the last log line
-    recent_lengths: list[int] = []
+    Q = np.zeros((int(env.observation_space.n), int(env.action_space.n)))
+    visits = np.zeros(Q.shape, dtype=np.int64)
+    step, episode, stats = run.start_step, 0, EpisodeStats(run.start_step)
     if run.resume_state is not None:
-        Q, visits = run.resume_state["Q"].numpy(), run.resume_state["visits"].numpy()
-        episode = run.resume_state["episode"]
-        recent_returns, recent_lengths = run.resume_state["recent"]
-        set_rng_state(rng, run.resume_state["rng"])
+        s = run.resume_state
+        Q, visits, episode = s["Q"].numpy(), s["visits"].numpy(), int(s["episode"])
+        stats.load_state_dict(s["stats"])
+        set_rng_state(rng, s["rng"])
+
+    def state() -> dict[str, Any]:
+        return {"Q": Q.copy(), "visits": visits.copy(), "episode": episode, "rng": rng_state(rng),
+                "stats": stats.state_dict()}
+
+    def log(at: int, eps: float, alpha: float) -> None:
+        metrics = {"train/epsilon": eps, "train/lr": alpha, **stats.metrics(at)}
+        if Q_star is not None:
+            metrics["train/q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
+        run.log(at, metrics)
 
     every_log, every_ckpt, ckpt_due = Every(cfg.log_every), Every(cfg.checkpoint_interval), False
-    clock = EpisodeStats(step)  # the charts/* columns every algorithm logs
     progress = run.progress(cfg.total_steps, "q_learning")
     while step < cfg.total_steps:
-        # seeding every reset from (seed, episode) makes a resumed run replay exactly
-        obs, _ = env.reset(seed=episode_seed(cfg.seed, episode, stream=0))
-        ep_return, ep_length, done = 0.0, 0, False
-        while not done and step < cfg.total_steps:
-            eps = linear_schedule(cfg.eps_start, cfg.eps_end,
-                                  cfg.exploration_fraction * cfg.total_steps, step)
-            if rng.random() < eps:
-                act = int(rng.integers(n_actions))
-            else:  # random tie-break: with Q_0 = 0 a fixed argmax would never explore
-                act = int(rng.choice(np.flatnonzero(Q[obs] == Q[obs].max())))
-            next_obs, rew, terminated, truncated, _ = env.step(act)
-            visits[obs, act] += 1
-            alpha = _step_size(cfg, step, visits[obs, act])
-            y = q_learning_target(float(rew), Q[next_obs], terminated, cfg.gamma)
-            Q[obs, act] += alpha * (y - Q[obs, act])
-            obs, step = next_obs, step + 1
-            ep_return, ep_length = ep_return + float(rew), ep_length + 1
-            done = terminated or truncated
-            ckpt_due = ckpt_due or every_ckpt.due(step - 1, step)
-            if every_log.due(step - 1, step):
-                metrics = {"train/epsilon": eps, "train/lr": alpha}
-                if recent_returns:
-                    metrics["train/episode_return"] = float(np.mean(recent_returns))
-                    metrics["train/episode_length"] = float(np.mean(recent_lengths))
-                    recent_returns, recent_lengths = [], []
-                if Q_star is not None:
-                    metrics["train/q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
-                run.log(step, metrics | clock.metrics(step))
-            progress.update(step, ret=run.last_logged.get("train/episode_return", 0.0))
+        start = step
+        step, ep_return, done = _q_learning_episode(cfg, env, Q, visits, rng, step, episode,
+                                                    every_log, log, progress)
+        ckpt_due = ckpt_due or every_ckpt.due(start, step)
         if done:
             episode += 1
-            recent_returns.append(ep_return)
-            recent_lengths.append(ep_length)
+            stats.add([(ep_return, step - start)])
         if ckpt_due and done:  # at an episode end: the next reset is seeded, so resume is exact
             ckpt_due = False
-            run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng,
-                                                        recent_returns, recent_lengths))
-        if run.stop_requested:  # SIGINT / SIGTERM: checkpoint, then stop
-            run.stop(step, _q_learning_state(Q, visits, episode, rng, recent_returns,
-                                             recent_lengths))
+            run.save_checkpoint(step, state())
+        run.check_stop(step, state)  # SIGINT / SIGTERM: checkpoint, then stop
     progress.close()
-    run.save_checkpoint(step, _q_learning_state(Q, visits, episode, rng, recent_returns,
-                                                recent_lengths))
+    run.save_checkpoint(step, state())
     summary: dict[str, Any] = {"episodes": episode}
     if Q_star is not None:
         summary["q_error_vs_dp"] = float(np.abs(Q - Q_star).max())
     return summary | _report(cfg, run, env, model, Q, "Q-learning", step)
 
 
-def _q_learning_state(Q: np.ndarray, visits: np.ndarray, episode: int, rng: np.random.Generator,
-                      recent_returns: list[float], recent_lengths: list[int]) -> dict[str, Any]:
-    return {"Q": Q.copy(), "visits": visits.copy(), "episode": episode, "rng": rng_state(rng),
-            "recent": [list(recent_returns), list(recent_lengths)]}
+def _q_learning_episode(cfg: QLearningConfig, env: Any, Q: np.ndarray, visits: np.ndarray,
+                        rng: np.random.Generator, step: int, episode: int, every_log: Every,
+                        log: Any, progress: Any) -> tuple[int, float, bool]:
+    """One episode (or what is left of the budget) of ε-greedy acting and Q-learning updates
+    Q(s, a) ← Q(s, a) + α (y − Q(s, a)); returns (step, return, whether it ended)."""
+    # seeding every reset from (seed, episode) makes a resumed run replay exactly
+    obs, _ = env.reset(seed=episode_seed(cfg.seed, episode, stream=0))
+    ep_return, done = 0.0, False
+    while not done and step < cfg.total_steps:
+        eps = linear_schedule(cfg.eps_start, cfg.eps_end,
+                              cfg.exploration_fraction * cfg.total_steps, step)
+        act = epsilon_greedy(Q[obs], eps, rng)
+        next_obs, rew, terminated, truncated, _ = env.step(act)
+        visits[obs, act] += 1
+        alpha = _step_size(cfg, step, visits[obs, act])
+        y = q_learning_target(float(rew), Q[next_obs], terminated, cfg.gamma)
+        Q[obs, act] += alpha * (y - Q[obs, act])
+        obs, step, ep_return = next_obs, step + 1, ep_return + float(rew)
+        done = terminated or truncated
+        if every_log.due(step - 1, step):
+            log(step, eps, alpha)
+        progress.update(step)
+    return step, ep_return, done
 
 
 def _step_size(cfg: QLearningConfig, step: int, n_visits: int) -> float:
