@@ -27,9 +27,13 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def tdrl(*args: str, quiet: bool = True) -> subprocess.CompletedProcess:
-    """Run the tdrl CLI as a user would, in this interpreter's environment."""
+    """Run the tdrl CLI as a user would, in this interpreter's environment.
+
+    Ray starts its workers 15 nice levels below the driver; RAY_worker_niceness=0 runs the
+    sweep's trials at the serial runs' priority, so a busy machine does not tilt the timing."""
+    env = {**os.environ, "RAY_worker_niceness": "0"}
     return subprocess.run([sys.executable, "-m", "tdrl", *args], check=True, text=True,
-                          capture_output=quiet)
+                          capture_output=quiet, env=env)
 
 
 def final_eval(run_dir: Path) -> float:
@@ -42,7 +46,7 @@ def final_eval(run_dir: Path) -> float:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--total-steps", type=int, default=20_000)
+    p.add_argument("--total-steps", type=int, default=10_000)
     p.add_argument("--seeds", default="0-4")
     p.add_argument("--work", type=Path, help="where sweep and serial runs go (default: a temp dir)")
     p.add_argument("--skip-serial", action="store_true", help="time only the sweep")
@@ -54,9 +58,11 @@ def main() -> int:
         shutil.rmtree(sweep_dir)
     sweep_args = ["sweep", "dqn", "--env", "CartPole-v1", "--seeds", ns.seeds, "--grid",
                   "double=false,true", "--total-steps", str(ns.total_steps), "--out", str(sweep_dir)]
+    load = {"before_sweep": os.getloadavg()[0]}
     t0 = time.perf_counter()
     tdrl(*sweep_args, quiet=False)
     sweep_wall = time.perf_counter() - t0
+    load["after_sweep"] = os.getloadavg()[0]
     print(f"sweep: {sweep_wall:.1f} s wall", flush=True)
 
     spec = json.loads((sweep_dir / "sweep.json").read_text())
@@ -72,6 +78,7 @@ def main() -> int:
                  "--total-steps", str(ns.total_steps), "--run-dir", str(serial_dir / trial["label"]),
                  "--quiet")
         serial_wall = time.perf_counter() - t0
+        load["after_serial"] = os.getloadavg()[0]
         print(f"serial: {serial_wall:.1f} s wall", flush=True)
         equal = all(final_eval(serial_dir / t["label"]) == final_eval(sweep_dir / "runs" / t["label"])
                     for t in spec["trials"])
@@ -91,6 +98,8 @@ def main() -> int:
         "speedup": None if serial_wall is None else round(serial_wall / sweep_wall, 2),
         "serial_equals_sweep": equal,
         "cpus": os.cpu_count(),
+        # 1-minute load averages: above the core count, other work shared the CPUs
+        "load_average_1min": {k: round(v, 2) for k, v in load.items()},
         "total_steps": ns.total_steps,
         "figure": str(figure.relative_to(REPO)),
         "report_table": table.strip().splitlines(),

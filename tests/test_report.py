@@ -95,3 +95,16 @@ def test_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) ->
     assert len(err.splitlines()) == 1 and "eval/return_mean" in err
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert main(["report", str(tmp_path / "sw" / "runs")]) == 0  # a folder of runs works too
+
+
+def test_intervals_are_reproducible(tmp_path: Path) -> None:
+    # rliable resamples with NumPy's global RNG: the report seeds it, so two reports agree
+    import numpy as np
+
+    out = fake_sweep(tmp_path / "sw", {0.1: [1.0, 5.0, 2.0, 9.0, 4.0], 0.5: [3.0, 8.0, 1.0, 7.0, 6.0]})
+    np.random.seed(1)
+    first = summarise(collect_configs(out), "eval/return_mean", reps=300)
+    np.random.seed(2)
+    second = summarise(collect_configs(out), "eval/return_mean", reps=300)
+    assert first == second
+    assert first["configs"][0]["iqm_ci"][0] < first["configs"][0]["iqm_ci"][1]

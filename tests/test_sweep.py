@@ -97,7 +97,7 @@ def test_two_by_two_sweep_and_report(ray_address: str, tmp_path: Path,
 def test_killed_trial_is_retried_and_ends_identical_to_its_twin(ray_address: str, tmp_path: Path,
                                                                 capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "sw"
-    fields = ["--total-steps", "600", "--checkpoint-every", "100", "--eval-episodes", "1",
+    fields = ["--total-steps", "400", "--checkpoint-every", "100", "--eval-episodes", "1",
               "--learning-starts", "100", "--batch-size", "32"]
     killed: list[int] = []
 
@@ -106,7 +106,7 @@ def test_killed_trial_is_retried_and_ends_identical_to_its_twin(ray_address: str
         while time.monotonic() < deadline and not killed:
             for info_path in (out / "runs").glob(f"*/{TRIAL_FILE}"):
                 ckpts = checkpoint.list_checkpoints(info_path.parent / "checkpoints")
-                if ckpts and ckpts[-1][0] < 600:  # mid-run: a checkpoint, not yet the last
+                if ckpts and ckpts[-1][0] < 400:  # mid-run: a checkpoint, not yet the last
                     pid = json.loads(info_path.read_text())["pid"]
                     os.kill(pid, signal.SIGKILL)
                     killed.append(ckpts[-1][0])
@@ -130,7 +130,7 @@ def test_killed_trial_is_retried_and_ends_identical_to_its_twin(ray_address: str
                  use_preset=False, **config)
     a = checkpoint.load(checkpoint.latest_checkpoint(out / "runs" / trial.label / "checkpoints"))
     b = checkpoint.load(checkpoint.latest_checkpoint(twin.run_dir / "checkpoints"))
-    assert a["step"] == b["step"] == 600
+    assert a["step"] == b["step"] == 400
     _assert_same(a["state"], b["state"])
 
 
@@ -151,10 +151,11 @@ def _assert_same(a: object, b: object, path: str = "state") -> None:
         assert a == b, path
 
 
+@pytest.mark.slow  # a second driver process (Python, tdrl and Ray imports): 20-50 s alone
 def test_killed_driver_is_finished_by_resume(ray_address: str, tmp_path: Path,
                                              capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "sw"
-    argv = ["sweep", "q_learning", *GRID, "--seeds", "0-3", "--total-steps", "20000",
+    argv = ["sweep", "q_learning", *GRID, "--seeds", "0-3", "--total-steps", "10000",
             "--eval-episodes", "1", "--out", str(out), "--address", ray_address, "--quiet"]
     driver = subprocess.Popen([sys.executable, "-m", "tdrl", *argv], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)

@@ -24,16 +24,24 @@ from tdrl.experiments.grouping import group_runs
 from tdrl.experiments.sweep import SWEEP_FILE, TRIAL_FILE, _read_json, load_spec
 
 CURVE_POINTS = 100  # grid of the learning-curve figure
+MIN_CURVE_POINTS = 5  # fewer logged values than this per run make a polyline, not a curve
 
 
 def _bootstrap(scores: dict[str, Any], func: Any, reps: int, seed: int) -> tuple[dict, dict]:
     """rliable's stratified bootstrap, seeded so a report is reproducible."""
     from rliable import library as rly
 
-    with warnings.catch_warnings():  # arch warns that RandomState is deprecated; it still works
-        warnings.simplefilter("ignore", FutureWarning)
-        return rly.get_interval_estimates(scores, func, reps=reps,
-                                          random_state=np.random.RandomState(seed))
+    # rliable draws its resampling indices from NumPy's global RNG (np.random.choice), not from
+    # random_state: seed that too, and give the caller's global state back afterwards
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch warns that RandomState is deprecated; it works
+            warnings.simplefilter("ignore", FutureWarning)
+            return rly.get_interval_estimates(scores, func, reps=reps,
+                                              random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(saved)
 
 
 @dataclass
@@ -108,6 +116,18 @@ def choose_metric(configs: list[ConfigRuns], metric: str | None) -> str:
     if chosen is None:
         raise UserError(f"the runs logged none of {', '.join(PREFERRED_METRICS)}; pick one with --metric")
     return chosen
+
+
+def curve_metric_for(configs: list[ConfigRuns], metric: str) -> str:
+    """`metric`, unless its runs logged it too rarely to draw a curve (e.g. an evaluation only
+    every 5000 steps) and train/episode_return is there to draw instead."""
+    fewest = min((len(_curve(r, metric)[0]) for c in configs for r in c.run_dirs), default=0)
+    if fewest >= MIN_CURVE_POINTS:
+        return metric
+    fallback = "train/episode_return"
+    if all(len(_curve(r, fallback)[0]) >= MIN_CURVE_POINTS for c in configs for r in c.run_dirs):
+        return fallback
+    return metric
 
 
 def _iqm_ci(scores: np.ndarray, reps: int, seed: int) -> tuple[float, list[float]]:
@@ -259,6 +279,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--out", type=Path, help="figure to write (default: DIR/report.png)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    p.add_argument("--curve-metric", help="metric of the figure's curves (default: --metric, or "
+                   f"train/episode_return where that has fewer than {MIN_CURVE_POINTS} points a run)")
     ns = p.parse_args(argv)
     if not ns.dir.is_dir():
         raise UserError(f"'{ns.dir}' is not a directory; pass the --out DIR of a `tdrl sweep`")
@@ -270,15 +292,18 @@ def main(argv: list[str]) -> int:
                         f"first: tdrl sweep --resume {ns.dir}")
     metric = choose_metric(configs, ns.metric)
     report = summarise(configs, metric, reps=ns.reps)
-    figure = plot_report(configs, metric, ns.out or ns.dir / "report.png")
+    curve_metric = ns.curve_metric or curve_metric_for(configs, metric)
+    figure = plot_report(configs, curve_metric, ns.out or ns.dir / "report.png")
     report["figure"] = str(figure)
+    report["curve_metric"] = curve_metric
     report["dir"] = str(ns.dir)
     report["trial_status"] = _statuses(configs)
     if ns.json:
         print(json.dumps(report))
         return 0
     print(format_table(report))
-    print(f"wrote {figure}")
+    note = "" if curve_metric == metric else f" (curves of {curve_metric}: {metric} has too few points)"
+    print(f"wrote {figure}{note}")
     return 0
 
 

@@ -302,13 +302,7 @@ def run_trial(config: dict[str, Any]) -> None:
     # training runs in a helper thread so that this one can forward metrics while it runs
     worker = threading.Thread(target=work, name=f"tdrl-{trial.label}", daemon=True)
     worker.start()
-    last_step = -math.inf
-    while worker.is_alive():
-        worker.join(REPORT_EVERY_S)
-        latest = latest_metrics(run_dir / "metrics.csv")
-        if worker.is_alive() and latest.get("step", -math.inf) > last_step:
-            last_step = latest["step"]
-            tune.report(latest)
+    _forward_metrics(worker, run_dir / "metrics.csv")
     if "error" in outcome:
         info["status"] = "failed"
         info["error"] = (str(outcome["error"]) or repr(outcome["error"])).splitlines()[0]
@@ -318,6 +312,19 @@ def run_trial(config: dict[str, Any]) -> None:
     info |= {"status": "done", "summary": _numbers(summary)}
     _write_json(info_path, info)
     tune.report({**latest_metrics(run_dir / "metrics.csv"), **_numbers(summary)})
+
+
+def _forward_metrics(worker: threading.Thread, metrics_csv: Path) -> None:
+    """While `worker` trains, hand Tune the newest logged values whenever the step advances."""
+    from ray import tune
+
+    last_step = -math.inf
+    while worker.is_alive():
+        worker.join(REPORT_EVERY_S)
+        latest = latest_metrics(metrics_csv)
+        if worker.is_alive() and latest.get("step", -math.inf) > last_step:
+            last_step = latest["step"]
+            tune.report(latest)
 
 
 def _numbers(summary: dict[str, Any]) -> dict[str, float]:
@@ -385,6 +392,9 @@ def _progress_callback(trials: tuple[Trial, ...], metric: str | None, every_s: f
                   f"failed, {counts['retrying']} retrying, {counts['pending']} pending "
                   f"(of {len(self.status)})", flush=True)
             width = max(len(s) for s in self.status)
+            if any(s != "pending" for s in self.status.values()):
+                print(f"  {'trial':<{width}}  {'status':<8}  {'step':>13}  "
+                      f"{metric or 'return':>10}", flush=True)
             for label, status in self.status.items():
                 if status == "pending":
                     continue
@@ -421,7 +431,9 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> bool:
 
 def run_sweep(spec: SweepSpec, address: str | None = None, resume: bool = False,
               quiet: bool = False, print_every_s: float = 15.0) -> dict[str, int]:
-    """Run (or, with resume, finish) a sweep; returns counts of done / failed trials."""
+    """Run (or, with resume, finish) a sweep; returns counts of done / failed trials.
+
+    A new sweep writes DIR/sweep.json once Ray is up, so a wrong --address leaves nothing."""
     import ray
     from ray import tune
 
@@ -431,6 +443,9 @@ def run_sweep(spec: SweepSpec, address: str | None = None, resume: bool = False,
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "2")
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     started = _init_ray(address, spec.cpus_per_trial)
+    if not resume:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_json(out / SWEEP_FILE, spec.to_json())
     try:
         trainable = tune.with_resources(run_trial, {"cpu": spec.cpus_per_trial})
         path = out / TUNE_NAME
@@ -446,14 +461,18 @@ def run_sweep(spec: SweepSpec, address: str | None = None, resume: bool = False,
                 param_space={"algo": spec.algo, "out": str(out),
                              "trial": tune.grid_search([t.__dict__ for t in spec.trials])},
                 tune_config=tune.TuneConfig(trial_name_creator=_trial_name,
-                                            trial_dirname_creator=_trial_name, reuse_actors=False),
+                                            trial_dirname_creator=_trial_name,
+                                            # one process per CPU runs trial after trial: torch
+                                            # and the env are imported once, not per trial
+                                            reuse_actors=True),
                 run_config=tune.RunConfig(
                     name=TUNE_NAME, storage_path=str(out), verbose=0, callbacks=[callback],
                     failure_config=tune.FailureConfig(max_failures=spec.max_failures)),
             )
         if not quiet:
             total = ray.cluster_resources().get("CPU", 0)
-            print(f"sweep: {len(spec.trials)} trials of {spec.algo} ({_shape(spec)}), "
+            n = len(spec.trials)
+            print(f"sweep: {n} trial{'s' if n != 1 else ''} of {spec.algo} ({_shape(spec)}), "
                   f"{spec.cpus_per_trial:g} CPU each, on Ray with {total:g} CPUs; "
                   f"run dirs in {out / 'runs'}", flush=True)
         grid = tuner.fit()
@@ -562,8 +581,6 @@ def main(argv: list[str]) -> int:
     trials = plan_trials(algo, envs, grid, seeds, fixed)
     spec = SweepSpec(algo, envs, grid, seeds, fixed, ns.out, ns.cpus_per_trial, ns.max_failures,
                      trials)
-    ns.out.mkdir(parents=True, exist_ok=True)
-    _write_json(ns.out / SWEEP_FILE, spec.to_json())
     counts = run_sweep(spec, ns.address, quiet=ns.quiet)
     return _finish(spec, counts)
 
@@ -572,6 +589,10 @@ def _finish(spec: SweepSpec, counts: dict[str, int]) -> int:
     print(f"sweep done: {counts['done']} of {counts['trials']} trials finished, "
           f"{counts['failed']} not; runs in {spec.out / 'runs'}")
     if counts["failed"]:
+        for t in spec.trials:
+            info = _read_json(spec.out / "runs" / t.label / TRIAL_FILE)
+            if info.get("error"):
+                print(f"  {t.label}: {info['error']}")
         print(f"finish them with: tdrl sweep --resume {spec.out}")
         return 1
     print(f"statistics: tdrl report {spec.out}")
