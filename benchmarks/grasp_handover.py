@@ -71,6 +71,12 @@ MEASUREMENTS = {
                          "objects, test split", lambda n: _policy("handover", n)),
     "ga_ddpg_static": ("Shipped GA-DDPG policy, resting objects, test split (default path)",
                        lambda n: _policy("none", n)),
+    "expert_handover_fast_always": (
+        "Expert, closed loop, objects handed over twice as fast (mean 5-10 cm/s), test split",
+        lambda n: _expert("handover,handover_speed=[0.05,0.1]", "always", n)),
+    "expert_handover_fast_never": (
+        "Expert, open loop, objects handed over twice as fast (mean 5-10 cm/s), test split",
+        lambda n: _expert("handover,handover_speed=[0.05,0.1]", "never", n)),
     "expert_shapes": ("Expert (default, closed loop), resting objects, shapes split, per object",
                       lambda n: _expert("none", "always", n, split="shapes")),
     "ga_ddpg_shapes": ("Shipped GA-DDPG policy, resting objects, shapes split, per object",
