@@ -35,7 +35,8 @@ def bellman_backup(Q: np.ndarray, model: TabularModel, gamma: float) -> np.ndarr
     over s' only visits the few s' that (s, a) can reach.
     """
     V = Q.max(axis=1)  # (S',) max_a' Q_k(s', a')
-    return model.r + gamma * (model.P_cont @ V)  # (S, A) = (S, A) + Σ_s' P_cont(s'|s, a) V(s')
+    # γ Σ_s' P(s'|s,a) V(s') = Σ_s' P(s'|s,a) γ V(s'): γ scales S numbers instead of S × A
+    return model.r + model.P_cont @ (gamma * V)  # (S, A) = (S, A) + Σ_s' P_cont(s'|s, a) γ V(s')
 
 
 def q_iteration_sweeps(model: TabularModel, gamma: float, tol: float, Q: np.ndarray
