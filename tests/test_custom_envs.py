@@ -138,9 +138,9 @@ def test_import_errors_are_one_line(capsys, tmp_path: Path, monkeypatch: pytest.
 # ---- a run dir is data: what it names is checked before anything is called -----------------
 
 
-@pytest.fixture
-def calls(monkeypatch: pytest.MonkeyPatch) -> list[str]:
-    """Records any call of the functions a hostile config might name."""
+def watch_calls(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Records any call of the functions a hostile config might name (from here on: the
+    training that made the run may use subprocess itself)."""
     seen: list[str] = []
     monkeypatch.setattr(os, "system", lambda *a, **k: seen.append("os.system"))
     monkeypatch.setattr(subprocess, "Popen", lambda *a, **k: seen.append("subprocess.Popen"))
@@ -151,10 +151,11 @@ HOSTILE = ["subprocess:Popen", "os:system", "builtins:eval", "os.path:join", "..
 
 
 @pytest.mark.parametrize("env", HOSTILE)
-def test_resume_refuses_a_config_that_names_code_that_is_not_an_env(capsys, calls, env: str):
+def test_resume_refuses_a_config_that_names_code_that_is_not_an_env(capsys, monkeypatch, env: str):
     assert run_cli(capsys, "train", "q_iteration", "--run-dir", "r", "--quiet")[0] == 0
     config = yaml.safe_load(Path("r/config.yaml").read_text())
     Path("r/config.yaml").write_text(yaml.safe_dump({**config, "env": env}))
+    calls = watch_calls(monkeypatch)
     code, _, err = run_cli(capsys, "train", "--resume", "r", "--total-steps", "50", "--quiet")
     assert code == 2 and err.count("\n") == 1, err
     assert "not a gymnasium.Env subclass" in err or "not a Python module name" in err, err
@@ -162,7 +163,7 @@ def test_resume_refuses_a_config_that_names_code_that_is_not_an_env(capsys, call
 
 
 @pytest.mark.parametrize("env", HOSTILE)
-def test_eval_refuses_a_checkpoint_that_names_code_that_is_not_an_env(capsys, calls, env: str):
+def test_eval_refuses_a_checkpoint_that_names_code_that_is_not_an_env(capsys, monkeypatch, env: str):
     from tdrl import checkpoint
 
     assert run_cli(capsys, "train", "q_iteration", "--run-dir", "r", "--quiet")[0] == 0
@@ -170,9 +171,32 @@ def test_eval_refuses_a_checkpoint_that_names_code_that_is_not_an_env(capsys, ca
     payload = checkpoint.load(path)
     checkpoint.save(path, payload["algo"], payload["step"], payload["state"],
                     {**payload["config"], "env": env})
+    calls = watch_calls(monkeypatch)
     code, _, err = run_cli(capsys, "eval", "r", "--episodes", "1")
     assert code == 2 and err.count("\n") == 1, err
     assert calls == []
+
+
+def test_an_env_module_shipped_inside_the_run_dir_is_never_imported(capsys, monkeypatch):
+    """`python -m tdrl eval .` from inside a handed-over run dir puts it on sys.path: a module
+    the run dir brings along must still not run."""
+    from tdrl import checkpoint
+
+    assert run_cli(capsys, "train", "q_iteration", "--run-dir", "r", "--quiet")[0] == 0
+    Path("r/evil_envs.py").write_text("open('ran', 'w').close()\n"
+                                      "import gymnasium\nclass Env(gymnasium.Env): pass\n")
+    monkeypatch.syspath_prepend(str(Path("r").resolve()))
+    config = yaml.safe_load(Path("r/config.yaml").read_text())
+    Path("r/config.yaml").write_text(yaml.safe_dump({**config, "env": "evil_envs:Env"}))
+    path = checkpoint.latest_checkpoint(Path("r/checkpoints"))
+    payload = checkpoint.load(path)
+    checkpoint.save(path, payload["algo"], payload["step"], payload["state"],
+                    {**payload["config"], "env": "evil_envs:Env"})
+    assert_one_line_error(capsys, ["eval", "r", "--episodes", "1"],
+                          "would be imported from the run directory")
+    assert_one_line_error(capsys, ["train", "--resume", "r", "--quiet"],
+                          "would be imported from the run directory")
+    assert not Path("ran").exists() and "evil_envs" not in sys.modules
 
 
 def test_a_recorded_env_module_that_is_not_installed_is_named(capsys):

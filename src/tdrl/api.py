@@ -20,7 +20,7 @@ import gymnasium as gym
 
 from tdrl import checkpoint
 from tdrl.config import from_dict, load_yaml
-from tdrl.envs import check_custom_env, check_env_id, env_string, make_env, registered_outside
+from tdrl.envs import check_custom_env, check_env_id, env_string, make_env, registered_outside, treat_as_data
 from tdrl.errors import DISK_FULL_ERRNOS, CheckpointError, UserError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.registry import AlgoSpec, find_preset, get_algo
@@ -85,6 +85,7 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
     notes: list[str] = []
     env = env_string(env, notes)
     if resume is not None:
+        treat_as_data(resume)  # an env module inside the run dir is never imported
         saved_algo, saved = read_run_config(Path(resume))
         if algo is not None and algo != saved_algo:
             raise UserError(f"run '{resume}' was trained with '{saved_algo}', not '{algo}'")
@@ -240,6 +241,9 @@ def evaluate(path: str | Path, episodes: int | None = None, *, checkpoint_file: 
     """Run the stored policy for whole episodes; return mean/std return and length, and which
     checkpoint (file, step) and seed they measure."""
     ckpt = find_checkpoint(path, checkpoint_file)
+    # the run dir is data: an env module inside it is never imported (a lone .pt carries none)
+    if Path(path).is_dir() or ckpt.parent.name == "checkpoints":
+        treat_as_data(path if Path(path).is_dir() else ckpt.parent.parent)
     payload = checkpoint.load(ckpt)
     spec, cfg, policy = _from_payload(payload, device, ckpt)
     episodes = episodes if episodes is not None else max(cfg.eval_episodes, 1)

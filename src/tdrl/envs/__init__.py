@@ -22,6 +22,7 @@ import importlib
 import importlib.util
 import re
 import sys
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -106,11 +107,43 @@ def split_env(env: str) -> tuple[str | None, str]:
     return module, name
 
 
+_DATA_DIRS: set[Path] = set()
+"""Run directories this process has read: data, never a place to import env code from."""
+
+
+def treat_as_data(run_dir: str | Path) -> None:
+    """Refuse env modules that lie inside `run_dir` (a run dir someone handed over could carry
+    a `my_envs.py` of its own and be evaluated from inside, where '' is on sys.path)."""
+    _DATA_DIRS.add(Path(run_dir).resolve())
+
+
+def _inside_data_dir(module: str) -> Path | None:
+    """The run dir that `module`'s top-level package would be imported from, if any; found
+    without running code (a top-level spec is only looked up, not executed)."""
+    if not _DATA_DIRS:
+        return None
+    try:
+        top = importlib.util.find_spec(module.split(".")[0])
+    except (ImportError, ValueError):
+        return None
+    places = [top.origin, *(top.submodule_search_locations or [])] if top is not None else []
+    for place in filter(None, places):
+        path = Path(place).resolve()
+        for data_dir in _DATA_DIRS:
+            if path.is_relative_to(data_dir):
+                return data_dir
+    return None
+
+
 def import_env_module(module: str) -> ModuleType:
     """Import an env module that lies on `sys.path`; anything else is refused before it runs."""
     if not _MODULE_NAME.fullmatch(module):
         raise UserError(f"env module '{module}' is not a Python module name; write "
                         f"package.module:EnvId (a module on sys.path, not a file path)")
+    if (data_dir := _inside_data_dir(module)) is not None:
+        raise UserError(f"env module '{module}' would be imported from the run directory "
+                        f"'{data_dir}' itself; tdrl imports env code only from installed packages "
+                        f"or PYTHONPATH folders outside run directories")
     try:
         found = importlib.util.find_spec(module)
     except (ImportError, ValueError):  # a parent package is missing
