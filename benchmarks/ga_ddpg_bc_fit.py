@@ -26,7 +26,7 @@ import torch
 
 from tdrl.algos import ga_ddpg
 from tdrl.envs.grasp.env import GraspConfig
-from tdrl.grasp_data import GraspReplay
+from tdrl.replay.grasp import GraspReplay
 
 
 def split_by_episode(state: dict[str, Any], share: float) -> tuple[GraspReplay, GraspReplay]:

@@ -24,7 +24,7 @@ from tdrl.algos.ga_ddpg import GADDPG, Config
 from tdrl.algos.ga_ddpg_train import make_eval_env
 from tdrl.config import from_dict
 from tdrl.evaluation import Policy, evaluate_policy
-from tdrl.grasp_data import PointObs, obs_to_tensors
+from tdrl.replay.grasp import PointObs, obs_to_tensors
 
 
 def critic_pick(critic: torch.nn.Module, obs: PointObs, mu: torch.Tensor, eps: torch.Tensor

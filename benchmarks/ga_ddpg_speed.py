@@ -23,7 +23,8 @@ from tdrl import pointnet
 from tdrl.algos import ga_ddpg
 from tdrl.envs import make_env
 from tdrl.envs.grasp.expert import DartNoise, GraspExpert
-from tdrl.grasp_data import GraspReplay, rollout
+from tdrl.grasp_data import rollout
+from tdrl.replay.grasp import GraspReplay
 from tdrl.utils import flush_denormals
 
 

@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from tdrl.replay import ReplayBuffer
 from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
+from tdrl.replay import ReplayBuffer
 
 
 def test_ring_buffer_wraps_and_keeps_the_newest():

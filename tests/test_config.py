@@ -13,6 +13,7 @@ from tdrl.config import RunConfig, TorchRunConfig, field_docs, from_dict
 from tdrl.errors import ConfigError
 from tdrl.registry import ALGOS
 
+
 def test_every_available_algorithm_has_the_shared_fields_and_docs():
     shared = [f.name for f in dataclasses.fields(RunConfig)]
     for spec in ALGOS.values():

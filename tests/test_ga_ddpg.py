@@ -13,7 +13,7 @@ from tdrl.algos import ga_ddpg as gd
 from tdrl.algos import ga_ddpg_train
 from tdrl.algos.td3 import td3_target
 from tdrl.envs.grasp import geometry as geo
-from tdrl.grasp_data import Episode, GraspBatch, GraspReplay, MixedSampler, PointObs, hindsight_goals
+from tdrl.replay.grasp import Episode, GraspBatch, GraspReplay, MixedSampler, PointObs, hindsight_goals
 
 CPS = torch.as_tensor(geo.gripper_control_points(), dtype=torch.float32)
 
@@ -297,7 +297,7 @@ def test_one_short_training_run_end_to_end(tmp_path) -> None:
     actor = gd.GraspActor((8, 16), (16,))
     deployed = "actor_targ" if payload["config"]["act_with_target"] else "actor"
     actor.load_state_dict(payload["state"]["agent"][deployed])
-    from tdrl.grasp_data import obs_to_tensors
+    from tdrl.replay.grasp import obs_to_tensors
 
     np.testing.assert_allclose(policy(obs), actor(obs_to_tensors(obs))[0].detach().numpy())
     # a slim export evaluates through the public API on the held-out split

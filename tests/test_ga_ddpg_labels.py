@@ -12,7 +12,7 @@ import torch
 from tdrl.algos import ga_ddpg as gd
 from tdrl.envs.grasp import geometry as geo
 from tdrl.envs.grasp.expert import ExpertConfig, approach_target, in_corridor
-from tdrl.grasp_data import GraspBatch, PointObs
+from tdrl.replay.grasp import GraspBatch, PointObs
 
 CFG = ExpertConfig()  # standoff 8 cm, corridor 1.5 cm and 10°
 MAX_T, MAX_R = 0.03, math.radians(15)

@@ -175,7 +175,7 @@ def test_collect_writes_a_loadable_npz_dataset(tmp_path, capsys):
 
     from tdrl.envs.grasp.cli import main
     from tdrl.envs.grasp.collect import as_replay_state, load_demonstrations
-    from tdrl.grasp_data import GraspReplay
+    from tdrl.replay.grasp import GraspReplay
 
     out = tmp_path / "demos.npz"
     assert main(["collect", "--episodes", "2", "--split", "train", "--seed", "3",

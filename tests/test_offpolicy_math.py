@@ -9,10 +9,9 @@ import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
 from tdrl.algos import ddpg, sac, td3
-from tdrl.replay import Batch
-from tdrl.nets import mlp, polyak_update
 from tdrl.envs.spaces import Spaces
-from tdrl.nets import QEnsemble
+from tdrl.nets import QEnsemble, mlp, polyak_update
+from tdrl.replay import Batch
 
 GAMMA = 0.9
 # three transitions: ordinary, terminal (d = 1: no bootstrap), truncated (time limit: d = 0,

@@ -15,8 +15,8 @@ import tdrl
 from tdrl import checkpoint
 from tdrl.algos import ddpg, sac, td3
 from tdrl.api import resolve_config
-from tdrl.errors import ConfigError, UserError
 from tdrl.envs.spaces import Spaces
+from tdrl.errors import ConfigError, UserError
 from tdrl.loops.offpolicy import tensor_policy
 
 MODULES = {"ddpg": ddpg, "td3": td3, "sac": sac}

@@ -23,8 +23,8 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
-from tdrl.grasp_data import PointObs
 from tdrl.nets import mlp
+from tdrl.replay.grasp import PointObs
 
 ACT_DIM = 6
 GOAL_DIM = 9  # translation (3) + 6D rotation (6)

@@ -32,9 +32,9 @@ from tdrl.envs.grasp.expert import ExpertConfig
 from tdrl.envs.grasp.objects import SPLITS
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
-from tdrl.grasp_data import GraspBatch, obs_to_tensors
 from tdrl.nets import frozen_copy, polyak_update
 from tdrl.pointnet import GraspActor, GraspCritic
+from tdrl.replay.grasp import GraspBatch, obs_to_tensors
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -30,9 +30,10 @@ from tdrl.envs import make_env
 from tdrl.envs.grasp.expert import DartNoise, GraspExpert
 from tdrl.errors import UserError
 from tdrl.evaluation import episode_seed, evaluate_policy
-from tdrl.grasp_data import GraspReplay, MixedSampler, rollout
+from tdrl.grasp_data import rollout
 from tdrl.logger import Progress
 from tdrl.pointnet import GraspActor
+from tdrl.replay.grasp import GraspReplay, MixedSampler
 from tdrl.run import EpisodeStats, Every, Run
 from tdrl.utils import resolve_device, rng_state, seed_everything, set_rng_state
 

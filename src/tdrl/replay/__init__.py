@@ -6,6 +6,8 @@
   n-step returns need (DQN).
 - `frames.FrameReplay`: stacked Atari frames, each frame stored once (DQN on images).
 - `samplers.UniformSampler` / `samplers.PrioritizedSampler`: draw slots from either memory.
+- `grasp.GraspReplay` / `grasp.MixedSampler`: GA-DDPG's labelled grasping steps, D_expert and
+  D_online (import `tdrl.replay.grasp` itself: it is not loaded with this package).
 
 `Batch` names the lecture's transition (s, a, r, s', d) with d split honestly: only
 `terminated` stops bootstrapping; a time-limit truncation is stored with terminated = 0 and its

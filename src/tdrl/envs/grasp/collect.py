@@ -2,7 +2,7 @@
 
     tdrl grasp collect --episodes 300 --split train --noise 0.1 --out demos.npz
 
-One row per env step, in episode order, with the arrays of `tdrl.grasp_data.GraspReplay`:
+One row per env step, in episode order, with the arrays of `tdrl.replay.grasp.GraspReplay`:
 
 | key | shape, dtype | meaning |
 |---|---|---|
@@ -46,8 +46,8 @@ def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, n
     env with seed + i, so `workers > 1` (Ray tasks, each with its own env) returns exactly the
     dataset that one process would.
     """
-    from tdrl.grasp_data import GraspReplay
     from tdrl.logger import Progress
+    from tdrl.replay.grasp import GraspReplay
 
     horizon = _horizon()
     replay = GraspReplay(episodes * (horizon + 1), num_points, gripper_points, seed)

@@ -22,8 +22,9 @@ def collect_with_options(episodes: int, split: str, seed: int, noise: float,
     """Roll out the expert ``episodes`` times (episode i: reset(seed=seed + i)) on
     ``PandaGraspEnv(split=split, **env_kwargs)`` and stack the steps."""
     from tdrl.envs.grasp.env import PandaGraspEnv
-    from tdrl.grasp_data import GraspReplay, rollout
+    from tdrl.grasp_data import rollout
     from tdrl.logger import Progress
+    from tdrl.replay.grasp import GraspReplay
 
     env = PandaGraspEnv(split=split, **env_kwargs)
     cfg = env.config
