@@ -112,3 +112,28 @@ def test_tabular_runs_and_bad_formats_are_one_line_errors(capsys, runs: Runs):
     assert "q_iteration cannot be exported" in err and err.count("\n") == 1
     assert main(["export", str(runs["dqn"]), "--format", "tflite", "--out", "x"]) == 2
     assert "unknown export format 'tflite'" in capsys.readouterr().err
+
+
+def test_atari_q_network_takes_uint8_frame_stacks(tmp_path: Path) -> None:
+    """DQN's image network: the exported `obs` is the uint8 (batch, 4, 84, 84) stack the policy
+    sees, and the 1/255 scaling happens inside the graph."""
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from tdrl.algos import dqn
+    from tdrl.config import to_dict
+    from tdrl.envs.spaces import Spaces
+    from tdrl.export import export_policy
+
+    torch.manual_seed(0)
+    cfg = dqn.Config(env="ALE/Pong-v5", network="dqn2013")
+    spaces = Spaces(obs_shape=(4, 84, 84), obs_dtype="uint8", n_actions=6)
+    q_net = dqn.build_q_network(cfg, spaces.obs_shape, spaces.act_dim)
+    path = checkpoint.save(tmp_path / "step_0.pt", "dqn", 0,
+                           {"spaces": spaces.as_state(), "q_net": q_net.state_dict()}, to_dict(cfg))
+    export_policy(path, tmp_path / "pong.onnx", "onnx")
+    frames = np.random.default_rng(0).integers(0, 256, (5, 4, 84, 84), dtype=np.uint8)
+    session = ort.InferenceSession(str(tmp_path / "pong.onnx"), providers=["CPUExecutionProvider"])
+    assert session.get_inputs()[0].type == "tensor(uint8)"
+    policy = dqn.load_policy(checkpoint.load(path))
+    expected = np.array([policy(f) for f in frames])
+    np.testing.assert_array_equal(session.run(["action"], {"obs": frames})[0], expected)
