@@ -360,6 +360,12 @@ def coerce(name: str, value: Any, hint: Any) -> Any:
 def from_dict(cls: type[C], values: dict[str, Any], source: str = "config") -> C:
     """Build a Config from a mapping; unknown keys and wrong types fail with a clear message."""
     types_ = field_types(cls)
+    if not isinstance(values, dict):
+        raise ConfigError(f"{source} must hold a mapping of field: value, got {values!r:.80}")
+    odd = [k for k in values if not isinstance(k, str)]
+    if odd:  # YAML reads `?`, `1:` or `[a]:` as a key that is no name
+        raise ConfigError(f"{source} has the key {odd[0]!r:.40}, which is not a field name; "
+                          f"keys are names like gamma or total_steps")
     unknown = [k for k in values if k not in types_]
     if unknown:
         key = unknown[0]
@@ -389,10 +395,13 @@ def load_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"config file '{path}' does not exist; check the path")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except yaml.YAMLError as e:
-        first = str(e).splitlines()[0]
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise ConfigError(f"config file '{path}' is not valid YAML ({first}); fix its syntax") from e
+    except (OSError, UnicodeDecodeError, RecursionError) as e:  # unreadable, binary, too deep
+        raise ConfigError(f"config file '{path}' cannot be read as YAML text "
+                          f"({type(e).__name__}); pass a UTF-8 YAML file of field: value") from e
     if not isinstance(data, dict):
         raise ConfigError(f"config file '{path}' must hold a mapping of field: value")
     return data
