@@ -252,9 +252,12 @@ def test_eta_shows_days_and_never_overflows():
     assert "d " in progress.line() and "ETA" in progress.line()
 
 
-def test_unknown_env_kwarg_value_is_one_line(capsys):
-    assert_one_line_error(capsys, ["train", "q_learning", "--env", "FrozenLake-v1",
-                                   "--env-kwargs", "map_name=9x9", "--quiet"], "map_name='9x9'")
+@pytest.mark.parametrize("algo", ["q_learning", "dqn"])  # gymnasium.make and make_vec
+def test_unknown_env_kwarg_value_is_one_line(capsys, algo):
+    assert_one_line_error(capsys, ["train", algo, "--env", "FrozenLake-v1", "--env-kwargs",
+                                   "map_name=9x9", "--total-steps", "5000", "--quiet"],
+                          "does not know map_name='9x9'")
+    assert not Path("runs").exists() or not any(Path("runs").iterdir())
 
 
 def test_eval_on_cuda_without_a_gpu_gives_trains_message(capsys):

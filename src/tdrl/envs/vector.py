@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from tdrl.envs import gym_target
+from tdrl.envs import bad_kwarg_message, gym_target
 from tdrl.errors import UserError
 
 
@@ -33,6 +33,8 @@ def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None =
         raise UserError(f"env '{env_id}' needs the missing package '{e.name}'; pip install it") from e
     except (gym.error.Error, TypeError, ValueError) as e:
         raise UserError(f"cannot make env '{env_id}' with {env_kwargs or 'no kwargs'}: {e}") from e
+    except KeyError as e:  # the env looked a kwarg's value up in its own table (map_name=9x9)
+        raise UserError(bad_kwarg_message(env_id, kwargs, e)) from e
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
 
