@@ -9,10 +9,11 @@ For each side n (an n × n grid, goal at the default cell (3, 6), γ = 0.9, tol 
 - `tdrl train q_iteration --env-kwargs n_rows=n,n_cols=n` end to end in a fresh process under
   /usr/bin/time -v: wall time and peak resident memory (model, sweeps, checkpoints, picture,
   greedy evaluation, and the ~0.4 GB that importing torch and matplotlib costs);
-- in a second fresh process, the parts: building the model, solving, the best of 5 sweeps
+- in a second fresh process, the parts: building the model, solving, the best of 7 sweeps
   (a step of `q_iteration_sweeps`: `bellman_backup` plus the residual), the DP's own peak
   memory (tracemalloc: the NumPy arrays of building the model and solving) and the process's
-  peak resident memory;
+  peak resident memory. Sweeps are timed in wall and in CPU time; the bound is compared with the
+  CPU time, which leaves out the waits for a core that other processes cause on a shared machine;
 - the bandwidth of this CPU: the best of 5 `np.copyto` of a 256 MB array (bytes read + written
   per second), so that `bandwidth_bound_s` = bytes of P_cont and r / bandwidth is the least a
   sweep can take when it reads the model once.
@@ -65,13 +66,15 @@ def parts(side: int, slip: float) -> dict[str, float]:
     tracemalloc.stop()
     # five more sweeps from Q*, each timed: the per-sweep cost of q_iteration_sweeps itself
     # (tol 0 never stops it; islice does)
-    sweeps, more = [], q_iteration_sweeps(model, 0.9, 0.0, Q)
-    for _ in range(5):
-        start = time.perf_counter()
+    sweeps, sweeps_cpu, more = [], [], q_iteration_sweeps(model, 0.9, 0.0, Q)
+    for _ in range(7):
+        start, cpu_start = time.perf_counter(), time.process_time()
         next(more)
         sweeps.append(time.perf_counter() - start)
+        sweeps_cpu.append(time.process_time() - cpu_start)
     return {"env_s": env_s, "model_build_s": model_s, "solve_s": solve_s, "solve_cpu_s": solve_cpu_s,
-            "sweeps": len(residuals), "sweep_s": min(sweeps), "model_mb": model.nbytes / 1e6,
+            "sweeps": len(residuals), "sweep_s": min(sweeps), "sweep_cpu_s": min(sweeps_cpu),
+            "model_mb": model.nbytes / 1e6,
             "dp_peak_mb": dp_peak_mb,
             "peak_rss_mb_in_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
@@ -132,8 +135,9 @@ def main() -> None:
         states = side * side
         print(f"{states:>9,} {wall:>7.2f} {rss_mb:>7.0f} {p['model_build_s']:>8.3f} "
               f"{p['solve_s']:>8.3f} {p['solve_cpu_s']:>6.2f} {p['dp_peak_mb']:>6.0f} {p['sweeps']:>6} "
-              f"{1e3 * p['sweep_s']:>9.2f} "
-              f"{1e3 * bound_s:>9.2f} {p['sweep_s'] / bound_s:>6.1f} {p['model_mb']:>9.1f} {bandwidth:>5.1f}")
+              f"{1e3 * p['sweep_cpu_s']:>9.2f} "
+              f"{1e3 * bound_s:>9.2f} {p['sweep_cpu_s'] / bound_s:>6.1f} {p['model_mb']:>9.1f} "
+              f"{bandwidth:>5.1f}")
         if args.record:
             name = f"dp_scaling_{states}" + ("_slip" if args.slip else "")
             slip_text = f", slip {args.slip:g}" if args.slip else ""
@@ -150,11 +154,12 @@ def main() -> None:
                        "model_build_s": round(p["model_build_s"], 4),
                        "solve_s": round(p["solve_s"], 3),
                        "solve_cpu_s": round(p["solve_cpu_s"], 3), "sweep_s": round(p["sweep_s"], 5),
+                       "sweep_cpu_s": round(p["sweep_cpu_s"], 5),
                        "model_mb": round(p["model_mb"], 2),
                        "dp_peak_mb": round(p["dp_peak_mb"], 1),
                        "bandwidth_gbps": round(bandwidth, 2),
                        "bandwidth_bound_s": round(bound_s, 5),
-                       "sweep_over_bound": round(p["sweep_s"] / bound_s, 1),
+                       "sweep_over_bound": round(p["sweep_cpu_s"] / bound_s, 1),
                        "env_create_s": round(p["env_s"], 4), "slip": args.slip})
 
 

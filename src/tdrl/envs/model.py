@@ -43,12 +43,9 @@ class Transitions:
 
     def __matmul__(self, V: np.ndarray) -> np.ndarray:
         nxt, prob = _by_action(self.next_state), _by_action(self.prob)  # (K, A, S) views
-        out = _gather(V, nxt[0])
-        out *= prob[0]
+        out = prob[0] * _gather(V, nxt[0])  # (A, S)
         for k in range(1, len(prob)):
-            term = _gather(V, nxt[k])
-            term *= prob[k]
-            out += term
+            out += prob[k] * _gather(V, nxt[k])
         return out.T  # (S, A), action-major like every (s, a) array of the model
 
     def masked(self, keep: np.ndarray) -> Transitions:
@@ -100,10 +97,10 @@ def _action_major(x: np.ndarray, dtype: type) -> np.ndarray:
 
 
 def _gather(V: np.ndarray, nxt: np.ndarray) -> np.ndarray:
-    """V[nxt] for an (A, S) index array; one gather of S where nxt repeats a row for every action
-    (a broadcast view, as in a slippery grid whose successors don't depend on a)."""
+    """V[nxt] for an (A, S) index array; a single (1, S) row where nxt repeats one row for every
+    action (a broadcast view, as in a slippery grid whose successors don't depend on a)."""
     if nxt.strides[0] == 0:
-        return np.repeat(V[nxt[0]][None, :], len(nxt), axis=0)
+        return V[nxt[:1]]
     return V[nxt]
 
 
