@@ -178,3 +178,30 @@ def test_vpg_advantage_reaches_450_in_200k_steps(tmp_path: Path) -> None:
     result = tdrl.train("vpg", env="CartPole-v1", run_dir=tmp_path / "vpg", seed=0,
                         progress=False, verbose=False)
     assert result.summary["eval_return_mean"] >= 450
+
+
+@pytest.mark.parametrize("algo", ["ppo", "vpg"])
+def test_resume_after_a_crash_mid_episode_equals_the_uninterrupted_run(algo: str,
+                                                                      tmp_path: Path) -> None:
+    """One env, fixed-length rollouts: checkpoints fall mid-episode; the resumed run replays the
+    episode's actions from its seeded reset and ends bit for bit where the uninterrupted one does."""
+    import shutil
+
+    kw: dict[str, Any] = {"env": "CartPole-v1", "total_steps": 1_536, "n_steps": 128,
+                          "checkpoint_every": 384, "eval_episodes": 0, "log_every": 128,
+                          "normalize_obs": True, "normalize_reward": True, **QUIET}
+    kw |= {"batch_size": 64, "n_epochs": 2} if algo == "ppo" else {"estimator": "advantage",
+                                                                   "vf_iters": 2, "num_envs": 1}
+    full = tdrl.train(algo, run_dir=tmp_path / "full", **kw)
+    crashed = tmp_path / "crashed"
+    shutil.copytree(full.run_dir, crashed)
+    ckpts = checkpoint.list_checkpoints(crashed / "checkpoints")
+    for _, path in ckpts[1:]:  # killed after the first kept checkpoint
+        path.unlink()
+    resumed = tdrl.train(resume=crashed, **QUIET)
+    a = checkpoint.load(checkpoint.latest_checkpoint(full.run_dir / "checkpoints"))["state"]
+    b = checkpoint.load(checkpoint.latest_checkpoint(resumed.run_dir / "checkpoints"))["state"]
+    for net in ("policy", "value"):
+        for name, t in a["agent"][net].items():
+            assert torch.equal(t, b["agent"][net][name]), (net, name)
+    assert _rows(full.run_dir) == _rows(resumed.run_dir)

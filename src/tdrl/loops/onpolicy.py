@@ -7,8 +7,10 @@ observation stored at t + 1 then already belongs to the next episode.
 
 Resume. Complete-episode rollouts (VPG's R(τ) and reward-to-go) reset every sub-env, seeded by
 the update index, so a resumed run repeats the uninterrupted one exactly. Fixed-length rollouts
-(GAE) carry episodes across updates; a resumed run continues from fresh seeded resets (the envs'
-mid-episode states cannot be stored), with weights, optimisers, normalisers and RNGs restored.
+(GAE) carry episodes across updates: with one env each episode starts from a seeded reset and a
+checkpoint keeps the actions taken since, so a resume replays them and continues exactly; with
+several envs a resumed run continues from fresh seeded resets, with weights, optimisers,
+normalisers and RNGs restored.
 """
 
 from __future__ import annotations
@@ -83,8 +85,11 @@ def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolic
         return run.evaluate(step, policy, lambda: make_env(cfg.env, **cfg.env_kwargs),
                             cfg.eval_episodes, cfg.seed)
 
-    if not agent.complete_episodes:
-        collector.reset(iteration)  # fixed-length rollouts continue episodes across updates
+    if not agent.complete_episodes:  # fixed-length rollouts continue episodes across updates
+        if run.resume_state is not None and collector.replayable:
+            collector.restore_env()  # one env: exactly where the checkpoint left it
+        else:
+            collector.reset(iteration)
     every_log, every_eval = Every(cfg.log_every), Every(cfg.eval_every)
     every_ckpt = Every(cfg.checkpoint_interval)
     progress = run.progress(cfg.total_steps, desc)
@@ -191,12 +196,28 @@ class Collector:
         self.discounted = np.zeros(self.num_envs)  # running Σ γ^k r per sub-env, for ret_rms
         self.raw_obs: np.ndarray | None = None
         self.episodes: list[tuple[float, int]] = []  # finished (return, length) since last read
+        # One env, fixed-length rollouts: every episode starts from a seeded reset and the actions
+        # since are kept, so a checkpoint taken mid-episode restores the env exactly by replaying
+        # them (Gymnasium envs are deterministic given the reset seed and the actions).
+        self.replayable = self.num_envs == 1
+        self.episode, self.episode_seed = 0, 0
+        self.episode_actions: list[np.ndarray] = []
 
     def reset(self, reset_index: int) -> None:
         # one seed per reset index makes a complete-episode run replay exactly after resume
-        seed = int(np.random.SeedSequence([self.seed, 0, reset_index]).generate_state(1)[0])
-        self.raw_obs, _ = self.envs.reset(seed=seed)
+        self._reset_envs(_seed(self.seed, 0, reset_index))
         self.discounted[:] = 0.0
+
+    def _reset_envs(self, seed: int) -> None:
+        self.raw_obs, _ = self.envs.reset(seed=seed)
+        self.episode_seed, self.episode_actions = seed, []
+
+    def restore_env(self) -> None:
+        """After a resume: the current episode's seeded reset, then its actions so far (the env
+        ends where the checkpoint left it; nothing is learned from the replayed steps)."""
+        self.raw_obs, _ = self.envs.reset(seed=self.episode_seed)
+        for act in self.episode_actions:
+            self.raw_obs = self.envs.step(act)[0]
 
     def observe(self, raw: np.ndarray, update: bool) -> torch.Tensor:
         if update and self.obs_rms is not None:
@@ -242,7 +263,8 @@ class Collector:
             if act.is_floating_point() and not bool(torch.isfinite(act).all()):
                 raise NonFiniteError("the policy's action is not finite; lower the learning rate "
                                      "(--lr) or clip gradients (--max-grad-norm)")
-            raw_next, rew, term, trunc, infos = self.envs.step(self.env_action(act))
+            env_act = self.env_action(act)
+            raw_next, rew, term, trunc, infos = self.envs.step(env_act)
             if not np.isfinite(rew).all() or not np.isfinite(raw_next).all():
                 raise NonFiniteError("the env returned a non-finite reward or observation during "
                                      "a rollout; check the env (nothing was trained on it)")
@@ -263,6 +285,13 @@ class Collector:
                                ("mask", active.copy())):
                 arrays[key].append(array)
             t += 1
+            if self.replayable and not complete_episodes:
+                if ended[0]:  # the autoreset's start is replaced by a seeded one
+                    self.episode += 1
+                    self._reset_envs(_seed(self.seed, 2, self.episode))
+                    raw_next = self.raw_obs
+                else:
+                    self.episode_actions.append(env_act)
             self.raw_obs = raw_next
             obs = self.observe(raw_next, update=True)
             if not complete_episodes:
@@ -303,14 +332,25 @@ class Collector:
         return out
 
     def state_dict(self) -> dict[str, Any]:
+        actions = np.stack(self.episode_actions) if self.episode_actions else np.zeros((0,))
         return {"obs_rms": self.obs_rms.state_dict() if self.obs_rms else None,
-                "ret_rms": self.ret_rms.state_dict() if self.ret_rms else None}
+                "ret_rms": self.ret_rms.state_dict() if self.ret_rms else None,
+                "discounted": self.discounted.copy(), "episode": self.episode,
+                "episode_seed": self.episode_seed, "episode_actions": actions}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if self.obs_rms is not None and state.get("obs_rms"):
             self.obs_rms.load_state_dict(state["obs_rms"])
         if self.ret_rms is not None and state.get("ret_rms"):
             self.ret_rms.load_state_dict(state["ret_rms"])
+        self.discounted = np.asarray(state["discounted"], np.float64).copy()
+        self.episode, self.episode_seed = int(state["episode"]), int(state["episode_seed"])
+        actions = np.asarray(state["episode_actions"])
+        self.episode_actions = [a for a in actions] if actions.ndim > 1 else []
+
+
+def _seed(*entropy: int) -> int:
+    return int(np.random.SeedSequence(list(entropy)).generate_state(1)[0])
 
 
 def _complete_mask(cols: dict[str, torch.Tensor]) -> torch.Tensor:
