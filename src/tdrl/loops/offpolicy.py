@@ -5,12 +5,13 @@ decide when it is "time to update"), plus logging, evaluation, best.pt and check
 The algorithm modules keep the math: an `OffPolicyAgent` owns its networks, optimisers and
 replay memory, and its `update` is the paper's inner loop. The loop owns the schedule.
 
-Resume. With `num_envs == 1` every episode's reset is seeded from (seed, episode), and periodic
-checkpoints are written only at episode ends, holding the agent (networks, optimisers, replay),
-the loop's counters and every RNG state: a resumed CPU run then repeats the uninterrupted one
-exactly, evaluations and best.pt included. With several envs, and for the checkpoint written on
-SIGINT / SIGTERM, the checkpoint is taken mid-episode and the resumed run continues from fresh
-resets (the cut episodes end as truncations).
+Resume. With `num_envs == 1` every episode's reset is seeded from (seed, episode), and a
+checkpoint holds the agent (networks, optimisers, replay), the loop's counters, every RNG state
+and the env actions since the episode's reset: a resume replays those actions from the seeded
+reset (Gymnasium envs are deterministic given both), so a resumed CPU run repeats the
+uninterrupted one exactly, evaluations and best.pt included, wherever the checkpoint fell (the
+periodic ones and the one written on SIGINT / SIGTERM). With several envs the vector env resets
+its sub-envs itself; a resumed run continues from fresh resets (cut episodes end as truncations).
 """
 
 from __future__ import annotations
@@ -136,6 +137,9 @@ class _Loop:
         self.scores: list[float] = []
         self.metrics: dict[str, torch.Tensor] = {}
         self.learn_from = cfg.learning_starts
+        # one env: the env actions since the episode's seeded reset, so that a checkpoint taken
+        # mid-episode restores the env exactly by replaying them (see `restore_env`)
+        self.episode_actions: list[np.ndarray] = []
         if run.resume_state is not None:
             self._restore(run.resume_state)
 
@@ -146,6 +150,8 @@ class _Loop:
         self.episode, self.n_updates = int(loop["episode"]), int(loop["n_updates"])
         self.stats.load_state_dict(loop["stats"])
         self.scores = [float(s) for s in loop["scores"]]
+        actions = np.asarray(loop["episode_actions"])
+        self.episode_actions = list(actions) if actions.ndim > 1 else []
         if not state["agent"].get("with_buffer", True):
             # D starts empty without a saved buffer: refill it before updating again
             self.learn_from = self.step + max(self.cfg.learning_starts, self.cfg.batch_size)
@@ -154,12 +160,23 @@ class _Loop:
         return {"agent": self.agent.state_dict(self.cfg.save_buffer),
                 "loop": {"rng": rng_states(self.rng), "episode": self.episode,
                          "n_updates": self.n_updates, "stats": self.stats.state_dict(),
-                         "scores": list(self.scores)}}
+                         "scores": list(self.scores),
+                         "episode_actions": np.stack(self.episode_actions)
+                         if self.episode_actions else np.zeros((0,))}}
 
     def reset(self) -> np.ndarray:
         # line 8, seeded by the episode index so a resumed run sees the same starts
         obs, _ = self.envs.reset(seed=episode_seed(self.cfg.seed, self.episode, stream=0))
         self.agent.episode_reset(obs)
+        self.episode_actions = []
+        return obs
+
+    def restore_env(self) -> np.ndarray:
+        """After a resume mid-episode (one env): the episode's seeded reset, then its actions so
+        far; the agent and D are already as the checkpoint left them, so nothing is stored."""
+        obs, _ = self.envs.reset(seed=episode_seed(self.cfg.seed, self.episode, stream=0))
+        for act in self.episode_actions:
+            obs = self.envs.step(act)[0]
         return obs
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -167,9 +184,9 @@ class _Loop:
             return self.agent.random_actions(self.cfg.num_envs, self.rng)
         return self.agent.explore(obs, self.step, self.rng)
 
-    def env_step(self, obs: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Lines 4–8 for all envs; returns the next observation and whether env 0's episode
-        ended (single-env runs reset it here, seeded)."""
+    def env_step(self, obs: np.ndarray) -> np.ndarray:
+        """Lines 4–8 for all envs; returns the next observation (a single env is reset here,
+        seeded, where its episode ended)."""
         act = self.act(obs)
         if act.dtype.kind == "f" and not np.isfinite(act).all():  # a diverged actor, not the env
             raise non_finite(self.step, "the policy's action", "parameters", self.run_.dir)
@@ -182,12 +199,14 @@ class _Loop:
         self.stats.add(finished_episodes(infos))
         self.scores += game_scores(infos)
         ended = bool(terminated[0] or truncated[0])
-        if self.cfg.num_envs == 1 and ended:
-            self.episode += 1
-            return self.reset(), True
+        if self.cfg.num_envs == 1:
+            if ended:
+                self.episode += 1
+                return self.reset()
+            self.episode_actions.append(self.agent.to_env(act))
         # several envs: SAME_STEP autoreset already started the next episodes; count them
         self.episode += int(np.sum(terminated | truncated))
-        return next_obs, ended
+        return next_obs
 
     def learn(self, prev: int) -> None:
         """Lines 9–16: "if it's time to update", the gradient steps the agent says are due."""
@@ -214,13 +233,12 @@ class _Loop:
 
     def run(self) -> dict[str, Any]:
         cfg, run = self.cfg, self.run_
-        obs = self.reset()
+        obs = self.restore_env() if self.episode_actions else self.reset()
         progress = run.progress(cfg.total_steps, run.algo)
         t0, cpu0, step0 = time.perf_counter(), time.process_time(), self.step
-        ckpt_due = False  # single env: a due checkpoint waits for the episode's end
         while self.step < cfg.total_steps:
             prev = self.step
-            obs, ended = self.env_step(obs)
+            obs = self.env_step(obs)
             self.step += cfg.num_envs
             self.learn(prev)
             if self.every_log.due(prev, self.step):
@@ -228,9 +246,7 @@ class _Loop:
             # the last step is evaluated once, after the loop
             if self.every_eval.due(prev, self.step) and self.step < cfg.total_steps:
                 self.evaluate()
-            ckpt_due = ckpt_due or self.every_ckpt.due(prev, self.step)
-            if ckpt_due and (cfg.num_envs > 1 or ended):
-                ckpt_due = False
+            if self.every_ckpt.due(prev, self.step):
                 run.save_checkpoint(self.step, self.state())
             progress.update(self.step, ret=run.last_logged.get("train/episode_return",
                                                                float("nan")))
