@@ -5,7 +5,9 @@ facing it. Each step the agent commands a bounded delta pose of the end effector
 EE frame; the wrist depth camera's object pixels are back-projected, accumulated in the world
 frame over the episode and returned in the current EE frame. When the object is deep enough
 between the fingers, or at the horizon T, the gripper closes and lifts: reward 1 iff the object
-rises more than 8 cm. See docs/grasping.md for the full task description and measured numbers.
+rises more than 8 cm. ``motion="handover"`` has a hand carry the object until the gripper has
+closed (`motion`); ``objects=PATH`` replaces the split's objects by the user's (`user_objects`).
+See docs/grasping.md for the full task description and measured numbers.
 """
 
 from __future__ import annotations
