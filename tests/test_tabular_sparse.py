@@ -263,3 +263,27 @@ def test_wrong_successor_lists_fail_the_dense_comparison():
     model = env.model()
     shifted = Transitions((model.P.next_state + 1) % model.P.n_next, model.P.prob, model.P.n_next)
     assert not np.allclose(shifted.dense(), P)
+
+
+def test_cells_beyond_the_tolerance_are_reported_and_get_no_arrow(monkeypatch, capsys):
+    """γ = 0.5: V* = 0.5^(d−1) < tol = 1e-10 beyond d ≈ 34, so Q-iteration stops before values
+    reach the far corner; there every action is worth 0 and no arrow is drawn."""
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    result = tdrl.train("q_iteration", env_kwargs={"n_rows": 60, "n_cols": 60, "goal": [0, 0],
+                                                   "start": [1, 1]},
+                        gamma=0.5, progress=False, verbose=False, eval_episodes=0)
+    out = capsys.readouterr().out
+    Q = np.load(result.run_dir / "q_table.npy")
+    tied = Q.min(axis=1) == Q.max(axis=1)
+    tied[0] = False  # the goal is terminal
+    distance = np.add.outer(np.arange(60), np.arange(60)).ravel()
+    assert tied[distance > 40].all() and not tied[(distance > 0) & (distance < 30)].any()
+    assert result.summary["tied_states"] == tied.sum()
+    assert f"note: in {tied.sum():,} of 3,600 states all actions have the same Q" in out
+    ax = figures[-1].axes[0]
+    (q,) = [c for c in ax.collections if isinstance(c, Quiver)]
+    drawn = q.Y.astype(int) * 60 + q.X.astype(int)
+    assert len(drawn) > 0 and not tied[drawn].any()
+    assert "none where all actions tie" in ax.get_title().replace("\n", " ")
+    assert "log scale" in figures[-1].axes[1].get_ylabel()  # 1 down to 1e-10: decades

@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")  # headless: files, never windows
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import LogNorm
 
 from tdrl.envs.model import Transitions
 from tdrl.errors import UserError
@@ -119,16 +120,19 @@ FULL_PICTURE_SIDE = 32  # larger grids: heat map, arrows on a sub-grid, no numbe
 
 def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
                            terminal: np.ndarray, out: Path, title: str,
-                           goal: np.ndarray | None = None) -> Path:
+                           goal: np.ndarray | None = None, tied: np.ndarray | None = None
+                           ) -> Path:
     """V* as a heat map with the greedy action drawn as an arrow in every non-terminal cell;
     terminal cells read "goal" where `goal` marks them (see `goal_cells`), else "end".
 
     A grid with a side over FULL_PICTURE_SIDE cells is drawn at a fixed size instead: every
-    value in the heat map, the policy only at every k-th cell (one quiver call) and no numbers,
-    so that a 1000 × 1000 grid is one picture of a few seconds, not 10⁶ arrows; the title
-    says which cells carry arrows."""
+    value in the heat map (log scale when positive values span many decades), the policy only
+    at every k-th cell (one quiver call), no arrow where `tied` says all actions are worth the
+    same (far from the goal, where V* fell below the tolerance), and no numbers, so that a
+    1000 × 1000 grid is one picture of a few seconds, not 10⁶ arrows; the title says which
+    cells carry arrows."""
     if max(shape) > FULL_PICTURE_SIDE:
-        return _plot_large_grid(values, policy, shape, terminal, out, title)
+        return _plot_large_grid(values, policy, shape, terminal, out, title, tied)
     v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
     width = max(4.5, 1.6 + 0.7 * shape[1])  # a 4-column grid still has room for its title
     fig, ax = plt.subplots(figsize=(width, 1.4 + 0.7 * shape[0]))
@@ -161,17 +165,25 @@ def plot_values_and_policy(values: np.ndarray, policy: np.ndarray, shape: tuple[
 
 
 def _plot_large_grid(values: np.ndarray, policy: np.ndarray, shape: tuple[int, int],
-                     terminal: np.ndarray, out: Path, title: str) -> Path:
+                     terminal: np.ndarray, out: Path, title: str,
+                     tied: np.ndarray | None) -> Path:
     n_rows, n_cols = shape
     stride = -(-max(shape) // FULL_PICTURE_SIDE)  # ceil: at most FULL_PICTURE_SIDE arrows a side
     v = np.ma.masked_array(values.reshape(shape), mask=terminal.reshape(shape))
     width = 8.0
     fig, ax = plt.subplots(figsize=(width, float(np.clip(8.0 * n_rows / n_cols, 3.0, 12.0))))
     cmap = plt.get_cmap("viridis").with_extremes(bad="#444444")
-    im = ax.imshow(v, cmap=cmap, interpolation="nearest")
+    shown = values[~terminal]
+    positive = shown[shown > 0]
+    # V* = γ^d spans many decades on a large grid: a linear scale would light one corner only
+    log = len(positive) > 0 and shown.min() >= 0 and positive.max() > 1e3 * positive.min()
+    if log:  # V* = 0 (never reached within tol) drawn in the lowest colour, not as "no value"
+        v = np.ma.masked_array(np.maximum(v, positive.min()), mask=v.mask)
+    im = ax.imshow(v, cmap=cmap, interpolation="nearest",
+                   norm=LogNorm(vmin=positive.min(), vmax=positive.max()) if log else None)
     rows, cols = np.mgrid[stride // 2:n_rows:stride, stride // 2:n_cols:stride]
     s = (rows * n_cols + cols).ravel()
-    s = s[~terminal[s]]
+    s = s[~terminal[s] if tied is None else ~terminal[s] & ~tied[s]]
     # screen directions (quiver's y points up even though the image's row axis points down)
     u = np.array([-1.0, 0.0, 1.0, 0.0])[policy[s]]
     w = np.array([0.0, -1.0, 0.0, 1.0])[policy[s]]
@@ -184,10 +196,14 @@ def _plot_large_grid(values: np.ndarray, policy: np.ndarray, shape: tuple[int, i
         ax.legend(loc="upper right", fontsize=8)
     ax.set_xlabel("column")
     ax.set_ylabel("row")
-    note = f"(arrows every {stride} cells)" if stride > 1 else ""
+    notes = [f"arrows every {stride} cells"] if stride > 1 else []
+    if tied is not None and tied[~terminal].any():
+        notes.append("none where all actions tie")
+    note = f"({'; '.join(notes)})" if notes else ""
     ax.set_title("\n".join(textwrap.wrap(f"{title} {note}".strip(), width=int(7 * width))),
                  fontsize=10)
-    fig.colorbar(im, ax=ax, fraction=0.03, label="V*(s) = max_a Q*(s, a)")
+    fig.colorbar(im, ax=ax, fraction=0.03,
+                 label="V*(s) = max_a Q*(s, a)" + (", log scale" if log else ""))
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

@@ -161,6 +161,14 @@ def train_q_iteration(cfg: QIterationConfig, run: Run) -> dict[str, Any]:
     if not converged:
         print(f"warning: not converged after {sweep} sweeps (residual {residuals[-1]:.2e} ≥ tol "
               f"{cfg.tol:g}); raise --total-steps or --tol")
+    # on a large grid V* = γ^(d−1) falls below tol far from the goal: Q-iteration stops before
+    # its values reach there, and every action there is worth 0
+    tied = ~model.terminal & (Q.min(axis=1) == Q.max(axis=1))
+    if tied.any():
+        print(f"note: in {int(tied.sum()):,} of {len(Q):,} states all actions have the same Q, so "
+              f"the greedy action there is arbitrary; a smaller --tol or a larger --gamma tells "
+              f"them apart")
+        summary["tied_states"] = int(tied.sum())
     return summary | _report(cfg, run, env, model, Q, "Q-iteration", sweep)
 
 
@@ -294,8 +302,9 @@ def _report(cfg: Any, run: Run, env: Any, model: TabularModel | None, Q: np.ndar
             goal = None
             print(f"{title} on {cfg.env}: {shape[0]} × {shape[1]} grid, too large for the value "
                   f"table; values_policy.png draws V* with arrows on a sub-grid")
+        tied = Q.min(axis=1) == Q.max(axis=1)  # no greedy action to draw
         out["picture"] = str(plot_values_and_policy(
-            V, policy, shape, terminal, run.dir / "values_policy.png", picture_title, goal))
+            V, policy, shape, terminal, run.dir / "values_policy.png", picture_title, goal, tied))
     if cfg.eval_episodes:
         result = evaluate_policy(env, table_policy(Q), cfg.eval_episodes, seed=cfg.seed)
         run.log(step, {"eval/return_mean": result["return_mean"],
