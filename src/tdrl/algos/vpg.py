@@ -10,7 +10,7 @@ Baseline:   V_φ fitted by regression on the λ-returns Â_t + V_φold(s_t) (adv
 
 Episodes cut by a fixed-length rollout: `return` and `reward_to_go` use complete episodes
 only (the collector resets every sub-env and lets each finish its last episode; see
-`tdrl.onpolicy.Collector`), so Ψ_t is the exact Monte-Carlo sum with no value function.
+`tdrl.loops.onpolicy.Collector`), so Ψ_t is the exact Monte-Carlo sum with no value function.
 `advantage` uses fixed-length rollouts and bootstraps cut episodes with V_φ(s_T), and
 time-limit truncations with V_φ(true final observation).
 """
