@@ -34,7 +34,7 @@ GRID = ["--env", "tdrl/GridWorld-v0"]
 @pytest.fixture(scope="module")
 def ray_address():
     """One local Ray for every test here; `tdrl sweep` joins it instead of starting its own."""
-    info = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    info = ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield info.address_info["gcs_address"]
     ray.shutdown()
 
@@ -206,3 +206,16 @@ def test_grasp_workers_flag_is_checked(capsys: pytest.CaptureFixture) -> None:
     pytest.importorskip("pybullet")
     assert main(["grasp", "collect", "--episodes", "1", "--out", "d.npz", "--workers", "0"]) == 2
     assert "--workers must be at least 1" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # 2 x 23 full episodes: about a minute on 2 cores
+def test_parallel_grasp_collection_equals_serial_after_many_episodes(ray_address: str) -> None:
+    # one env reused for 22 episodes ended episode 22 with a final observation 1e-4 away from a
+    # fresh env's: the collector gives every episode a fresh env, and this is the case that showed it
+    pytest.importorskip("pybullet")
+    from tdrl.envs.grasp.collect import collect_demonstrations
+
+    kwargs = {"episodes": 23, "seed": 0, "noise": 0.1, "progress": False}
+    serial, parallel = collect_demonstrations(**kwargs), collect_demonstrations(**kwargs, workers=2)
+    for key in serial:
+        assert np.array_equal(serial[key], parallel[key]), key

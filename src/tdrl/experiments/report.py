@@ -1,11 +1,12 @@
 """`tdrl report DIR`: per config (env × grid point) over its seeds, numbers one can defend.
 
 For each config: the seeds, every run's final value (its last logged value of the metric) and
-best value (its maximum), mean ± standard error of the finals, and the interquartile mean (IQM)
-of the finals with a 95% stratified bootstrap confidence interval (Agarwal et al. 2021, through
-`rliable`). With exactly two configs, the probability that a run of the first beats a run of the
-second, P(X > Y), with its bootstrap interval. The figure shows each config's learning curve as
-the IQM over seeds at each step with a 95% bootstrap band, one colour per config.
+best value (its maximum; its minimum for a loss, error or residual), mean ± standard error of
+the finals, and the interquartile mean (IQM) of the finals with a 95% stratified bootstrap
+confidence interval (Agarwal et al. 2021, through `rliable`). With exactly two configs, the
+probability that a run of the first ends above a run of the second, P(X > Y), with its bootstrap
+interval. The figure shows each config's learning curve as the IQM over seeds at each step with
+a 95% bootstrap band, one colour per config.
 """
 
 from __future__ import annotations
@@ -130,6 +131,11 @@ def curve_metric_for(configs: list[ConfigRuns], metric: str) -> str:
     return metric
 
 
+def lower_is_better(metric: str) -> bool:
+    """Losses, errors and residuals: their best value is their minimum."""
+    return any(word in metric for word in ("loss", "error", "residual"))
+
+
 def _iqm_ci(scores: np.ndarray, reps: int, seed: int) -> tuple[float, list[float]]:
     """IQM of `scores` (runs,) and its 95% stratified bootstrap CI (one task: strata = runs)."""
     from rliable import metrics
@@ -162,7 +168,7 @@ def summarise(configs: list[ConfigRuns], metric: str, reps: int = 2000, seed: in
                 continue
             seeds.append(s)
             finals.append(float(y[-1]))
-            bests.append(float(y.max()))
+            bests.append(float(y.min() if lower_is_better(metric) else y.max()))
         f = np.asarray(finals)
         row: dict[str, Any] = {"label": c.label, "env": c.env, "overrides": c.overrides,
                                "seeds": seeds, "seeds_without_metric": missing,
@@ -228,7 +234,8 @@ def plot_report(configs: list[ConfigRuns], metric: str, out: Path, reps: int = 5
 
 
 def format_table(report: dict[str, Any]) -> str:
-    lines = [f"metric {report['metric']}: final = each run's last logged value, best = its maximum; "
+    best = "minimum" if lower_is_better(report["metric"]) else "maximum"
+    lines = [f"metric {report['metric']}: final = each run's last logged value, best = its {best}; "
              f"IQM of the finals with a 95% stratified bootstrap CI"]
     width = max([len(r["label"]) for r in report["configs"]] + [6])
     lines.append(f"{'config':<{width}}  {'seeds':<12} {'final mean ± s.e.':>22} {'best mean':>10} "
@@ -249,7 +256,7 @@ def format_table(report: dict[str, Any]) -> str:
     if poi:
         lo, hi = poi["ci"]
         lines.append(f"P({poi['x']} > {poi['y']}) = {poi['p_x_beats_y']:.3f} [{lo:.3f}, {hi:.3f}] "
-                     f"(probability that a run of the first beats a run of the second)")
+                     f"(probability that a run of the first ends above a run of the second)")
     return "\n".join(lines)
 
 

@@ -417,7 +417,10 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> bool:
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            # address="local": always a Ray of our own; a bare ray.init() would join whatever
+            # cluster `ray start` last left on this machine (even a stale one)
+            ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False,
+                     log_to_driver=False)
     except ConnectionError as e:
         raise UserError(f"no Ray cluster at --address {address} ({str(e).splitlines()[0]}); start "
                         f"one with `ray start --head`, or leave out --address to run locally") from None

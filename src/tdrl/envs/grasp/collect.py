@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +42,9 @@ def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, n
                            progress: bool = True, workers: int = 1) -> dict[str, np.ndarray]:
     """Roll out the expert `episodes` times (episode i: reset(seed=seed + i)) and stack the steps.
 
-    Episode i draws its DART noise from its own generator (seeded by (seed, i)) and resets the
-    env with seed + i, so `workers > 1` (Ray tasks, each with its own env) returns exactly the
-    dataset that one process would.
+    Episode i runs in a fresh env reset with seed + i and draws its DART noise from its own
+    generator seeded by (seed, i), so `workers > 1` (Ray actors) returns exactly the dataset that
+    one process would.
     """
     from tdrl.logger import Progress
     from tdrl.replay.grasp import GraspReplay
@@ -75,52 +75,65 @@ def _horizon() -> int:
     return GraspConfig().horizon
 
 
-def rollouts(indices: Iterable[int], split: str, seed: int, noise: float, num_points: int,
-             gripper_points: bool) -> Iterator[Any]:
-    """Expert episodes `indices` in order, in one env, each yielded as it ends."""
-    from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
-    from tdrl.envs.grasp.expert import DartNoise, GraspExpert
-    from tdrl.grasp_data import rollout
+class EpisodeRunner:
+    """Rolls out expert episodes by index: in this process, or as a Ray actor.
 
-    env = PandaGraspEnv(split=split, num_points=num_points, include_gripper_points=gripper_points)
-    expert, dart = GraspExpert(env), DartNoise(sigma=noise)
-    try:
-        for i in indices:
-            rng = np.random.default_rng([seed, i])  # per episode: the same noise on any worker
-            yield rollout(env, expert, seed + i, rng, None, dart, label=True, hindsight=False)
-    finally:
-        env.close()
+    Each episode gets a fresh env. One env reused for many episodes is not a function of the
+    reset seed alone: after some twenty episodes in one pybullet world, the observation after
+    the final lift differs in the 4th decimal from that of a fresh world (bodies accumulate;
+    found by comparing serial and parallel datasets). A fresh env costs about 0.3 s.
+    """
 
+    def __init__(self, split: str, seed: int, noise: float, num_points: int,
+                 gripper_points: bool) -> None:
+        self.split, self.seed, self.noise = split, seed, noise
+        self.num_points, self.gripper_points = num_points, gripper_points
 
-def collect_episodes(indices: list[int], split: str, seed: int, noise: float, num_points: int,
-                     gripper_points: bool) -> list[Any]:
-    """What one Ray worker runs: the episodes `indices`, as a list."""
-    return list(rollouts(indices, split, seed, noise, num_points, gripper_points))
+    def episode(self, i: int) -> Any:
+        from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
+        from tdrl.envs.grasp.expert import DartNoise, GraspExpert
+        from tdrl.grasp_data import rollout
+
+        env = PandaGraspEnv(split=self.split, num_points=self.num_points,
+                            include_gripper_points=self.gripper_points)
+        try:
+            rng = np.random.default_rng([self.seed, i])  # per episode: the same noise anywhere
+            return rollout(env, GraspExpert(env), self.seed + i, rng, None,
+                           DartNoise(sigma=self.noise), label=True, hindsight=False)
+        finally:
+            env.close()
+
+    def run(self, indices: list[int]) -> list[Any]:
+        return [self.episode(i) for i in indices]
 
 
 def _episodes(episodes: int, split: str, seed: int, noise: float, num_points: int,
               gripper_points: bool, workers: int) -> Iterator[Any]:
-    """Episodes 0..episodes-1 in order: in this process, or in chunks on `workers` Ray tasks."""
+    """Episodes 0..episodes-1 in order: in this process, or in chunks on `workers` Ray actors."""
     args = (split, seed, noise, num_points, gripper_points)
     if workers <= 1:
-        yield from rollouts(range(episodes), *args)
+        runner = EpisodeRunner(*args)
+        yield from (runner.episode(i) for i in range(episodes))
         return
     try:
         import ray
+        from ray.util import ActorPool
     except ModuleNotFoundError as e:
         raise UserError("--workers > 1 runs episodes on Ray; install it with "
                         "pip install 'tdrl[sweep]' or pass --workers 1") from e
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        # a Ray of our own, not whatever cluster `ray start` last left on this machine
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(num_cpus=1)(collect_episodes)
-        # small chunks keep every worker busy to the end; results are consumed in episode order
+        actors = [ray.remote(num_cpus=1)(EpisodeRunner).remote(*args) for _ in range(workers)]
+        # small chunks keep every worker busy to the end; map() hands results back in order
         size = max(1, episodes // (4 * workers))
         chunks = [list(range(i, min(i + size, episodes))) for i in range(0, episodes, size)]
-        pending = [task.remote(chunk, *args) for chunk in chunks]
-        for ref in pending:
-            yield from ray.get(ref)
+        for chunk in ActorPool(actors).map(lambda actor, c: actor.run.remote(c), chunks):
+            yield from chunk
+        for actor in actors:
+            ray.kill(actor)
     finally:
         if started:
             ray.shutdown()
