@@ -41,7 +41,8 @@ REPORT_EVERY_S = 2.0  # how often a trial forwards its newest logged metrics to 
 EXAMPLES = """examples:
   tdrl sweep q_learning --env tdrl/GridWorld-v0 --seeds 0-4 --grid lr=0.1,0.5 --out sweeps/ql
   tdrl sweep dqn --env CartPole-v1 --seeds 0-4 --grid double=false,true --total-steps 20000 --out sweeps/dqn
-  tdrl sweep sac --env Pendulum-v1 --seeds 0-2 --grid hidden=[64,64],[256,256] --out sweeps/sac --address auto
+  tdrl sweep sac --env Pendulum-v1 --seeds 0-2 --grid 'critic_hidden=[64,64],[256,256]' --out sw/sac
+  tdrl sweep ppo --env CartPole-v1 --seeds 0-4 --out /shared/sweeps/ppo --address auto
   tdrl sweep --resume sweeps/dqn
   tdrl report sweeps/dqn
 """
@@ -104,7 +105,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 
 def _split_values(text: str) -> list[str]:
-    """Split on commas outside [...] and {...}, so `hidden=[64,64],[256,256]` is two values."""
+    """Split on commas outside [...] and {...}, so `critic_hidden=[64,64],[256,256]` is two values."""
     parts, depth, cur = [], 0, ""
     for ch in text:
         depth += (ch in "[{") - (ch in "]}")
@@ -524,7 +525,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", help="seeds, e.g. 0-4 or 0,1,2")
     p.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
                    help="a config field and its values; repeat for a Cartesian product; list "
-                   "values in brackets: hidden=[64,64],[256,256]")
+                   "values in brackets: critic_hidden=[64,64],[256,256]")
     p.add_argument("--out", type=Path, help="sweep directory (run dirs land in DIR/runs)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="finish an interrupted sweep")
     p.add_argument("--address", help="join a Ray cluster: auto or HOST:PORT (default: start "
