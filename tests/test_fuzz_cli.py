@@ -171,6 +171,40 @@ def test_tabular_training_exit_0_or_2(argv: list[str]) -> None:
     check(argv)
 
 
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory) -> Path:
+    run_dir = Path(tmp_path_factory.mktemp("fuzz")) / "q"
+    code, err = run_main(["train", "q_iteration", "--run-dir", str(run_dir), "--quiet"])
+    assert code == 0, err
+    return run_dir
+
+
+EVAL_FLAGS = {
+    "--episodes": st.sampled_from(["-1", "0", "1", "3", "x", "1.5", "", "nan", "1e3"]),
+    "--seed": st.integers(0, 100).map(str) | st.integers(-3, 2**64).map(str) | values.filter(
+        lambda v: not v.lstrip("-").isdigit() or len(v) > 18),
+    "--device": st.sampled_from(["auto", "cpu", "cuda", "cuda:0", "cuda:x", "tpu", "", "CPU"]),
+    "--env-kwargs": plausible(dict) | values,
+    "--split": values,
+    "--objects": values,
+    "--checkpoint": st.sampled_from(["", "nope.pt", "config.yaml", "metrics.csv", "."]),
+}
+
+
+@settings(FUZZ, max_examples=EXAMPLES * 2)  # cheap: most cases stop at a flag
+@given(flags=st.lists(st.sampled_from(sorted(EVAL_FLAGS)), max_size=3, unique=True),
+       data=st.data(), json_out=st.booleans())
+def test_eval_flags_exit_0_or_2(trained_run: Path, flags: list[str], data: st.DataObject,
+                                json_out: bool) -> None:
+    argv = ["eval", str(trained_run)]
+    for name in flags:
+        value = data.draw(EVAL_FLAGS[name])
+        if name == "--checkpoint" and value not in ("", "nope.pt"):
+            value = str(trained_run / value)
+        argv += [name, value]
+    check([*argv, "--json"] if json_out else argv)
+
+
 @FUZZ
 @given(argv=st.lists(st.one_of(st.sampled_from(WORDS), values), min_size=1, max_size=5))
 def test_any_words_exit_0_or_2(argv: list[str]) -> None:

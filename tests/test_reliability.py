@@ -292,3 +292,13 @@ def test_python_api_load_names_the_mismatch(dqn_run):
     _rewrite(path, lambda state: state["agent"].pop("q_net"))
     with pytest.raises(CheckpointError, match="does not match this config"):
         tdrl.load(dqn_run)
+
+
+def test_eval_and_plot_paths_and_seeds_are_one_line(capsys):
+    assert run_cli(capsys, "train", "q_iteration", "--run-dir", "q", "--quiet")[0] == 0
+    assert_one_line_error(capsys, ["eval", "q", "--seed", "-5"], "--seed must be in [0, 2**63)")
+    Path("a_file").write_text("not a folder")
+    assert_one_line_error(capsys, ["eval", "q", "--video", "a_file/clips"],
+                          "cannot create the --video folder 'a_file/clips'")
+    assert_one_line_error(capsys, ["plot", "q", "--out", "a_file/curve.png"],
+                          "cannot use 'a_file'", "check the path")

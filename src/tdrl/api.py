@@ -249,9 +249,16 @@ def evaluate(path: str | Path, episodes: int | None = None, *, checkpoint_file: 
     episodes = episodes if episodes is not None else max(cfg.eval_episodes, 1)
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
+    if seed is not None and not 0 <= seed < 2**63:  # what NumPy's seeding takes
+        raise UserError(f"--seed must be in [0, 2**63), got {seed}")
     kwargs = {**cfg.env_kwargs, **(env_kwargs or {})}
     render_mode = "rgb_array" if video_dir is not None else None
     if video_dir is not None:
+        try:  # now, not after the first episode
+            Path(video_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UserError(f"cannot create the --video folder '{video_dir}' ({e.strerror or e}); "
+                            f"pass a folder that can be written") from e
         select_gl_backend()  # before MuJoCo makes its renderer: headless EGL / OSMesa if needed
     module = spec.load_module()
     if hasattr(module, "make_eval_env"):  # e.g. Atari: whole games, unclipped rewards

@@ -6,6 +6,7 @@ User errors print one line (`tdrl: error: ...`) and exit with code 2, never a tr
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import signal
 import sys
@@ -241,6 +242,11 @@ def cmd_export(argv: list[str]) -> int:
     return 0
 
 
+# an OSError with one of these and a file name is about a path, not a bug or a failing disk
+_PATH_ERRNOS = (errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EEXIST, errno.EACCES, errno.EPERM,
+                errno.EROFS)
+
+
 def _ignore_file_size_signal() -> None:
     """Past `ulimit -f` the kernel sends SIGXFSZ, whose default action kills the process
     without a message; ignored, the write fails with EFBIG instead, which tdrl reports like a
@@ -276,6 +282,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tdrl: error: {e}", file=sys.stderr)
         return getattr(e, "exit_code", 2)  # 130 / 143 after SIGINT / SIGTERM
     except OSError as e:  # `train` says how to resume; any other command can simply rerun
+        if e.errno in _PATH_ERRNOS and e.filename:  # a path the user gave (--out, --video)
+            print(f"tdrl: error: cannot use '{e.filename}': {e.strerror}; check the path and "
+                  f"its permissions", file=sys.stderr)
+            return 2
         if e.errno not in DISK_FULL_ERRNOS:
             raise
         from tdrl.checkpoint import disk_full_message  # torch only when it is needed
