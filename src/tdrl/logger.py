@@ -98,7 +98,8 @@ class MetricsLogger:
         bad: list[int] = []
         try:
             with self.path.open(newline="", errors="replace") as f:
-                reader = csv.DictReader(f)
+                # NUL bytes (a file cut by a crash) stop Python < 3.11's csv reader; drop them
+                reader = csv.DictReader(line.replace("\0", "") for line in f)
                 columns = list(reader.fieldnames or [])
                 if columns[:1] != ["step"] or any(c is None or not c.strip() for c in columns):
                     print(f"warning: {self.path} has no valid header (step,wall_time,...); its "
