@@ -41,7 +41,7 @@ REPORT_EVERY_S = 2.0  # how often a trial forwards its newest logged metrics to 
 EXAMPLES = """examples:
   tdrl sweep q_learning --env tdrl/GridWorld-v0 --seeds 0-4 --grid lr=0.1,0.5 --out sweeps/ql
   tdrl sweep dqn --env CartPole-v1 --seeds 0-4 --grid double=false,true --total-steps 20000 --out sweeps/dqn
-  tdrl sweep sac --env Pendulum-v1 --seeds 0-2 --grid 'critic_hidden=[64,64],[256,256]' --out sw/sac
+  tdrl sweep sac --env Pendulum-v1 --seeds 0-2 --grid 'critic_hidden=[64,64],[256,256]' --out sweeps/sac
   tdrl sweep ppo --env CartPole-v1 --seeds 0-4 --out /shared/sweeps/ppo --address auto
   tdrl sweep --resume sweeps/dqn
   tdrl report sweeps/dqn
