@@ -79,3 +79,26 @@ def test_cli_trains_dqn_on_pong(tmp_path):
     assert any((tmp_path / "pong" / "checkpoints").glob("step_*.pt"))
     rows = (tmp_path / "pong" / "config.yaml").read_text()
     assert "network: dqn2013" in rows  # the preset was applied
+
+
+def test_a_lost_life_does_not_restart_the_game_in_the_shared_loop(tmp_path, monkeypatch):
+    """One env: the loop's own seeded resets (for exact resume) happen at game overs only; a
+    lost life goes on with the same game, as EpisodicLife intends."""
+    import tdrl
+    from tdrl.loops import offpolicy
+
+    resets = []
+    original = offpolicy._Loop.reset
+
+    def counting_reset(self):  # type: ignore[no-untyped-def]
+        resets.append(self.step)
+        return original(self)
+
+    monkeypatch.setattr(offpolicy._Loop, "reset", counting_reset)
+    result = tdrl.train("dqn", env="ALE/Breakout-v5", run_dir=tmp_path / "b", total_steps=1_500,
+                        learning_starts=5_000, buffer_size=2_000, eval_episodes=0,
+                        progress=False, verbose=False)
+    lives_lost = result.summary["episodes"]
+    assert lives_lost >= 10  # random play loses lives quickly
+    # a game has 5 lives: about one seeded reset per 5 episodes, not one per episode
+    assert len(resets) <= lives_lost // 3 + 1, (len(resets), lives_lost)

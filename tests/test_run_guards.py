@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -86,19 +85,27 @@ def test_a_nan_reward_from_the_env_stops_every_family(algo: str, env: str, tmp_p
         tdrl.train(algo, env, run_dir=tmp_path / algo, **kw, **QUIET)
 
 
-def test_sigint_writes_a_checkpoint_and_the_run_resumes_to_the_end(tmp_path: Path) -> None:
+def test_sigint_writes_a_checkpoint_and_the_run_resumes_to_the_end(tmp_path: Path,
+                                                                     monkeypatch) -> None:
+    from tdrl.algos import tabular
+
+    original, episodes = tabular._q_learning_episode, []
+
+    def episode_then_ctrl_c(*args: Any, **kwargs: Any):  # type: ignore[no-untyped-def]
+        episodes.append(1)
+        if len(episodes) == 50:  # as a user's Ctrl-C in the middle of training
+            signal.raise_signal(signal.SIGINT)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(tabular, "_q_learning_episode", episode_then_ctrl_c)
     run_dir = tmp_path / "int"
     kw: dict[str, Any] = {"total_steps": 400_000, "eval_episodes": 0, "log_every": 10_000}
-    timer = threading.Timer(1.5, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        with pytest.raises(Interrupted, match="continue with: tdrl train --resume") as err:
-            tdrl.train("q_learning", "tdrl/GridWorld-v0", run_dir=run_dir, **kw, **QUIET)
-    finally:
-        timer.cancel()
+    with pytest.raises(Interrupted, match="continue with: tdrl train --resume") as err:
+        tdrl.train("q_learning", "tdrl/GridWorld-v0", run_dir=run_dir, **kw, **QUIET)
     assert err.value.exit_code == 130
     stopped_at = checkpoint.list_checkpoints(run_dir / "checkpoints")[-1][0]
     assert 0 < stopped_at < 400_000
+    monkeypatch.setattr(tabular, "_q_learning_episode", original)
     done = tdrl.train(resume=run_dir, total_steps=stopped_at + 1_000, **QUIET)
     assert checkpoint.list_checkpoints(done.run_dir / "checkpoints")[-1][0] >= stopped_at + 1_000
     # the handlers are restored once the run is over

@@ -49,8 +49,11 @@ class EpisodicLife(gym.Wrapper):
         obs, rew, terminated, truncated, info = self.env.step(action)
         self.game_over = terminated or truncated
         lives = self.env.unwrapped.ale.lives()
-        if 0 < lives < self.lives:
+        if 0 < lives < self.lives and not self.game_over:
             terminated = True
+            # the next reset() goes on with the same game: loops that reset with a seed of
+            # their own after an episode end (to resume exactly) must not restart it here
+            info = {**info, "life_lost": True}
         self.lives = lives
         return obs, rew, terminated, truncated, info
 

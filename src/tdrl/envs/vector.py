@@ -55,3 +55,11 @@ def finished_episodes(infos: dict[str, Any]) -> list[tuple[float, int]]:
     mask = infos["_episode"]
     return [(float(infos["episode"]["r"][i]), int(infos["episode"]["l"][i]))
             for i in np.flatnonzero(mask)]
+
+
+def game_continues(infos: dict[str, Any], i: int = 0) -> bool:
+    """Whether sub-env i's episode that just ended was a lost life of a game that goes on
+    (`tdrl.atari.EpisodicLife`): its autoreset continued the game, which no seeded reset may
+    restart."""
+    final = infos.get("final_info", {})
+    return bool("_life_lost" in final and final["_life_lost"][i] and final["life_lost"][i])

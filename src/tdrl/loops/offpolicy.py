@@ -27,7 +27,7 @@ import torch
 from tdrl.config import OffPolicyConfig
 from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces
-from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
+from tdrl.envs.vector import finished_episodes, game_continues, make_vec_env, real_next_obs
 from tdrl.evaluation import Policy, episode_seed
 from tdrl.run import (
     EpisodeStats,
@@ -137,9 +137,10 @@ class _Loop:
         self.scores: list[float] = []
         self.metrics: dict[str, torch.Tensor] = {}
         self.learn_from = cfg.learning_starts
-        # one env: the env actions since the episode's seeded reset, so that a checkpoint taken
+        # one env: the env actions since its last seeded reset, so that a checkpoint taken
         # mid-episode restores the env exactly by replaying them (see `restore_env`)
         self.episode_actions: list[np.ndarray] = []
+        self.reset_seed = episode_seed(cfg.seed, 0, stream=0)
         if run.resume_state is not None:
             self._restore(run.resume_state)
 
@@ -152,6 +153,7 @@ class _Loop:
         self.scores = [float(s) for s in loop["scores"]]
         actions = np.asarray(loop["episode_actions"])
         self.episode_actions = list(actions) if actions.ndim > 1 else []
+        self.reset_seed = int(loop["reset_seed"])
         if not state["agent"].get("with_buffer", True):
             # D starts empty without a saved buffer: refill it before updating again
             self.learn_from = self.step + max(self.cfg.learning_starts, self.cfg.batch_size)
@@ -162,19 +164,21 @@ class _Loop:
                          "n_updates": self.n_updates, "stats": self.stats.state_dict(),
                          "scores": list(self.scores),
                          "episode_actions": np.stack(self.episode_actions)
-                         if self.episode_actions else np.zeros((0,))}}
+                         if self.episode_actions else np.zeros((0,)),
+                         "reset_seed": self.reset_seed}}
 
     def reset(self) -> np.ndarray:
         # line 8, seeded by the episode index so a resumed run sees the same starts
-        obs, _ = self.envs.reset(seed=episode_seed(self.cfg.seed, self.episode, stream=0))
+        self.reset_seed = episode_seed(self.cfg.seed, self.episode, stream=0)
+        obs, _ = self.envs.reset(seed=self.reset_seed)
         self.agent.episode_reset(obs)
         self.episode_actions = []
         return obs
 
     def restore_env(self) -> np.ndarray:
-        """After a resume mid-episode (one env): the episode's seeded reset, then its actions so
-        far; the agent and D are already as the checkpoint left them, so nothing is stored."""
-        obs, _ = self.envs.reset(seed=episode_seed(self.cfg.seed, self.episode, stream=0))
+        """After a resume mid-episode (one env): the last seeded reset, then the actions since;
+        the agent and D are already as the checkpoint left them, so nothing is stored."""
+        obs, _ = self.envs.reset(seed=self.reset_seed)
         for act in self.episode_actions:
             obs = self.envs.step(act)[0]
         return obs
@@ -202,7 +206,9 @@ class _Loop:
         if self.cfg.num_envs == 1:
             if ended:
                 self.episode += 1
+            if ended and not game_continues(infos):
                 return self.reset()
+            # a lost Atari life: the autoreset went on with the same game, as it should
             self.episode_actions.append(self.agent.to_env(act))
         # several envs: SAME_STEP autoreset already started the next episodes; count them
         self.episode += int(np.sum(terminated | truncated))

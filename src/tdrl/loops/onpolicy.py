@@ -26,7 +26,7 @@ from torch import nn
 from tdrl.config import OnPolicyConfig
 from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces, check_spaces
-from tdrl.envs.vector import finished_episodes, make_vec_env, real_next_obs
+from tdrl.envs.vector import finished_episodes, game_continues, make_vec_env, real_next_obs
 from tdrl.run import EpisodeStats, Every, NonFiniteError, Run, rng_states, set_rng_states
 from tdrl.utils import flush_denormals, seed_everything
 
@@ -286,7 +286,7 @@ class Collector:
                 arrays[key].append(array)
             t += 1
             if self.replayable and not complete_episodes:
-                if ended[0]:  # the autoreset's start is replaced by a seeded one
+                if ended[0] and not game_continues(infos):  # a seeded start, not the autoreset's
                     self.episode += 1
                     self._reset_envs(_seed(self.seed, 2, self.episode))
                     raw_next = self.raw_obs
