@@ -113,7 +113,15 @@ def run_main(argv: list[str]) -> tuple[int, str]:
     return code, err.getvalue()
 
 
-def check(argv: list[str]) -> None:
+def _outside(word: str) -> bool:
+    """A word that could name a place outside the test's folder ('/x', '~', '../x', '--x=/y'):
+    the fuzz runs as whoever runs the tests, perhaps root, so such cases are never run."""
+    return any(part.startswith(("/", "~")) or ".." in part for part in (word, word.split("=", 1)[-1]))
+
+
+def check(argv: list[str], trusted: frozenset[str] = frozenset()) -> None:
+    """`trusted`: the paths the test itself made (outside the current folder)."""
+    hypothesis.assume(not any(_outside(word) for word in argv if word not in trusted))
     code, err = run_main(argv)
     event(f"exit {code}")  # pytest --hypothesis-show-statistics: how many got past validation
     assert code in (0, 2), (argv, code, err)
@@ -196,13 +204,14 @@ EVAL_FLAGS = {
        data=st.data(), json_out=st.booleans())
 def test_eval_flags_exit_0_or_2(trained_run: Path, flags: list[str], data: st.DataObject,
                                 json_out: bool) -> None:
-    argv = ["eval", str(trained_run)]
+    argv, trusted = ["eval", str(trained_run)], {str(trained_run)}
     for name in flags:
         value = data.draw(EVAL_FLAGS[name])
         if name == "--checkpoint" and value not in ("", "nope.pt"):
             value = str(trained_run / value)
+            trusted.add(value)
         argv += [name, value]
-    check([*argv, "--json"] if json_out else argv)
+    check([*argv, "--json"] if json_out else argv, frozenset(trusted))
 
 
 @FUZZ
@@ -262,4 +271,4 @@ def test_yaml_presets_exit_0_or_2(algo: str, text: str, tmp_path_factory) -> Non
         data.pop("algo", None)
         from_dict(ALGOS[algo].config_cls(), data, source=str(path))
     with stubbed_training():
-        check(["train", algo, "--config", str(path), "--quiet"])
+        check(["train", algo, "--config", str(path), "--quiet"], frozenset({str(path)}))
