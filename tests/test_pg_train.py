@@ -6,6 +6,7 @@ import csv
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -205,3 +206,51 @@ def test_resume_after_a_crash_mid_episode_equals_the_uninterrupted_run(algo: str
         for name, t in a["agent"][net].items():
             assert torch.equal(t, b["agent"][net][name]), (net, name)
     assert _rows(full.run_dir) == _rows(resumed.run_dir)
+
+
+class ImageBandit(gym.Env):
+    """A one-step task from pixels: the bright half of a (1, 36, 36) image is the rewarded arm."""
+
+    def __init__(self) -> None:
+        self.observation_space = gym.spaces.Box(0, 255, (1, 36, 36), np.uint8)
+        self.action_space = gym.spaces.Discrete(2)
+        self.arm = 0
+
+    def _obs(self) -> np.ndarray:
+        img = np.zeros((1, 36, 36), np.uint8)
+        img[0, :, 18 * self.arm:18 * (self.arm + 1)] = 255
+        return img
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+        super().reset(seed=seed)
+        self.arm = int(self.np_random.integers(2))
+        return self._obs(), {}
+
+    def step(self, action: Any):  # type: ignore[override]
+        return self._obs(), float(int(action) == self.arm), True, False, {}
+
+
+gym.register("tdrl_test/ImageBandit-v0", entry_point=ImageBandit)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "vpg"])
+def test_image_observations_go_through_the_nature_cnn_and_learn(algo: str, tmp_path: Path) -> None:
+    kw: dict[str, Any] = {"total_steps": 2_048, "num_envs": 4, "n_steps": 32, "eval_episodes": 20,
+                          "seed": 0, **QUIET}
+    kw |= {"batch_size": 64, "n_epochs": 4, "lr": 1e-3} if algo == "ppo" else {
+        "estimator": "advantage", "vf_iters": 5, "pi_lr": 1e-3}
+    result = tdrl.train(algo, "tdrl_test/ImageBandit-v0", run_dir=tmp_path / algo, **kw)
+    assert result.summary["eval_return_mean"] >= 0.9  # chance is 0.5
+    _, _, policy = tdrl.load(result.run_dir)  # the saved CNN policy acts on raw uint8 images
+    env = ImageBandit()
+    obs, _ = env.reset(seed=3)
+    assert policy(obs) == env.arm
+
+
+def test_ppo_trains_on_atari_frames_with_the_atari_pipeline(tmp_path: Path) -> None:
+    result = tdrl.train("ppo", "ALE/Pong-v5", run_dir=tmp_path / "pong", total_steps=256,
+                        num_envs=2, n_steps=64, batch_size=64, n_epochs=1, eval_episodes=0,
+                        **QUIET)
+    assert result.summary["updates"] == 2
+    payload = checkpoint.load(checkpoint.latest_checkpoint(result.run_dir / "checkpoints"))
+    assert payload["state"]["spaces"]["obs_shape"] == [4, 84, 84]

@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from tdrl.envs.spaces import Spaces
+from tdrl.errors import UserError
 from tdrl.fast import inference_forward
 from tdrl.nets import mlp
 
@@ -62,12 +63,14 @@ class StochasticPolicy(Protocol):
 
 
 class CategoricalPolicy(nn.Module):
-    """π_θ(a|s) = softmax(logits_θ(s))_a for Discrete action spaces."""
+    """π_θ(a|s) = softmax(logits_θ(s))_a for Discrete action spaces; logits_θ is an MLP, or the
+    given network (the Nature CNN for images)."""
 
     def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...],
-                 activation: str = "tanh"):
+                 activation: str = "tanh", logits_net: nn.Module | None = None):
         super().__init__()
-        self.logits_net = mlp([obs_dim, *hidden, n_actions], ACTIVATIONS[activation])
+        self.logits_net = logits_net if logits_net is not None else mlp(
+            [obs_dim, *hidden, n_actions], ACTIVATIONS[activation])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.log_softmax(self.logits_net(obs), dim=-1)  # (B, A) normalised log-probs
@@ -140,17 +143,48 @@ class GaussianPolicy(nn.Module):
 
 
 def orthogonal_init(module: nn.Module, head_gain: float) -> None:
-    """Orthogonal weights (gain √2, last layer `head_gain`), zero biases (Engstrom et al. 2020)."""
-    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
-    for i, layer in enumerate(linears):
-        nn.init.orthogonal_(layer.weight, gain=head_gain if i == len(linears) - 1 else math.sqrt(2))
+    """Orthogonal weights (gain √2, last layer `head_gain`), zero biases (Engstrom et al. 2020);
+    convolutions too, as in the PPO Atari reference."""
+    layers = [m for m in module.modules() if isinstance(m, (nn.Linear, nn.Conv2d))]
+    for i, layer in enumerate(layers):
+        nn.init.orthogonal_(layer.weight, gain=head_gain if i == len(layers) - 1 else math.sqrt(2))
         nn.init.zeros_(layer.bias)
+
+
+class NatureCNN(nn.Module):
+    """Mnih et al. 2015's torso for (stack, H, W) uint8 images: 32 8×8/4, 64 4×4/2, 64 3×3/1
+    convolutions, then a 512-unit ReLU layer and `out` linear outputs; pixels scaled by 1/255."""
+
+    def __init__(self, obs_shape: tuple[int, ...], out: int):
+        super().__init__()
+        c = obs_shape[0]
+        self.conv = nn.Sequential(nn.Conv2d(c, 32, 8, stride=4), nn.ReLU(),
+                                  nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+                                  nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten())
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, *obs_shape)).shape[1]
+        self.head = nn.Sequential(nn.Linear(flat, 512), nn.ReLU(), nn.Linear(512, out))
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.head(self.conv(obs.float() / 255.0))
+
+
+def is_image(info: Spaces) -> bool:
+    return len(info.obs_shape) == 3
 
 
 def make_policy(info: Spaces, hidden: tuple[int, ...], activation: str,
                 log_std_init: float = 0.0, ortho_init: bool = True) -> nn.Module:
+    """π_θ for the env's spaces: an MLP over vectors (`hidden`, `activation`) or the Nature CNN
+    over (stack, H, W) images (Discrete actions)."""
     policy: nn.Module
-    if info.discrete:
+    if is_image(info):
+        if not info.discrete:
+            raise UserError("vpg/ppo take image observations with Discrete actions; for Box "
+                            "actions from pixels flatten the images or use features")
+        policy = CategoricalPolicy(info.obs_dim, info.act_dim, hidden,
+                                   logits_net=NatureCNN(info.obs_shape, info.act_dim))
+    elif info.discrete:
         policy = CategoricalPolicy(info.obs_dim, info.act_dim, hidden, activation)
     else:
         policy = GaussianPolicy(info.obs_dim, info.act_dim, hidden, activation, log_std_init)
@@ -160,9 +194,11 @@ def make_policy(info: Spaces, hidden: tuple[int, ...], activation: str,
 
 
 def make_value(obs_dim: int, hidden: tuple[int, ...], activation: str,
-               ortho_init: bool = True) -> nn.Module:
-    """V_φ(s): an MLP with a scalar head."""
-    value = mlp([obs_dim, *hidden, 1], ACTIVATIONS[activation])
+               ortho_init: bool = True, image_shape: tuple[int, ...] | None = None) -> nn.Module:
+    """V_φ(s): an MLP with a scalar head, or its own Nature CNN for images (the policy's is not
+    shared, as SB3's share_features_extractor=False: one optimiser step still updates both)."""
+    value = NatureCNN(image_shape, 1) if image_shape else mlp([obs_dim, *hidden, 1],
+                                                              ACTIVATIONS[activation])
     if ortho_init:
         orthogonal_init(value, head_gain=1.0)
     return value

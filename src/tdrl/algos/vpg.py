@@ -28,9 +28,11 @@ from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.fast import adam, clip_grad_norm
 from tdrl.loops.onpolicy import Rollout, deterministic_policy, rms_from_state, train_onpolicy
+from tdrl.loops.onpolicy import make_eval_env as make_eval_env  # `tdrl eval`: whole Atari games
 from tdrl.onpolicy import (
     episode_return,
     gae,
+    is_image,
     make_policy,
     make_value,
     next_state_values,
@@ -143,7 +145,8 @@ class VPG:
         self.cfg = cfg
         self.policy = make_policy(spaces, cfg.hidden, cfg.activation, cfg.log_std_init,
                                   cfg.ortho_init)
-        self.value = make_value(spaces.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init)
+        self.value = make_value(spaces.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init,
+                                image_shape=spaces.obs_shape if is_image(spaces) else None)
         self.pi_opt = adam(self.policy.parameters(), cfg.pi_lr)
         self.vf_opt = adam(self.value.parameters(), cfg.vf_lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)

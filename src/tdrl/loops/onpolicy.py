@@ -23,10 +23,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
 from tdrl.config import OnPolicyConfig
 from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces, check_spaces
 from tdrl.envs.vector import finished_episodes, game_continues, make_vec_env, real_next_obs
+from tdrl.errors import UserError
 from tdrl.run import EpisodeStats, Every, NonFiniteError, Run, rng_states, set_rng_states
 from tdrl.utils import flush_denormals, seed_everything
 
@@ -50,6 +52,23 @@ class OnPolicyAgent(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
+def make_envs(cfg: OnPolicyConfig) -> gym.vector.VectorEnv:
+    """The training envs; Atari ids get the DQN papers' pipeline (no-op starts, frame skip 4,
+    84×84 grey, 4 stacked frames, a lost life terminal, rewards clipped to their sign)."""
+    if is_atari(cfg.env):
+        return make_vec_env(cfg.env, cfg.num_envs, base_env_kwargs(cfg.env_kwargs),
+                            atari_wrappers(training=True))
+    return make_vec_env(cfg.env, cfg.num_envs, cfg.env_kwargs)
+
+
+def make_eval_env(cfg: OnPolicyConfig, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
+    """Atari: whole games with the real (unclipped) score; otherwise the plain env."""
+    kwargs = {**cfg.env_kwargs, **kwargs}
+    if is_atari(cfg.env):
+        return make_atari_env(cfg.env, training=False, render_mode=render_mode, **kwargs)
+    return make_env(cfg.env, render_mode=render_mode, **kwargs)
+
+
 def train_onpolicy(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolicyAgent],
                    desc: str) -> dict[str, Any]:
     """Collect → update → log / evaluate / checkpoint until total_steps; returns the summary."""
@@ -60,9 +79,16 @@ def train_onpolicy(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces],
 def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolicyAgent],
            desc: str) -> dict[str, Any]:
     rng = seed_everything(cfg.seed)
-    envs = make_vec_env(cfg.env, cfg.num_envs, cfg.env_kwargs)
+    envs = make_envs(cfg)
     spaces = check_spaces(envs.single_observation_space, envs.single_action_space, run.algo,
-                          cfg.env, actions="either")
+                          cfg.env, actions="either", observations="any")
+    if len(spaces.obs_shape) not in (1, 3):
+        raise UserError(f"{run.algo} takes vector or (stack, H, W) image observations; "
+                        f"'{cfg.env}' has shape {spaces.obs_shape}: flatten them with "
+                        f"gymnasium.wrappers.FlattenObservation")
+    if len(spaces.obs_shape) == 3 and cfg.normalize_obs:
+        raise UserError("normalize_obs standardises vector observations; images are scaled by "
+                        "1/255 in the network: pass --normalize-obs false")
     agent = make_agent(spaces)
     collector = Collector(envs, spaces, cfg.seed, cfg.normalize_obs, cfg.normalize_reward,
                           cfg.gamma)
@@ -82,8 +108,8 @@ def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolic
 
     def evaluate() -> dict[str, float]:
         policy = deterministic_policy(agent.policy, spaces, collector.obs_rms)
-        return run.evaluate(step, policy, lambda: make_env(cfg.env, **cfg.env_kwargs),
-                            cfg.eval_episodes, cfg.seed)
+        return run.evaluate(step, policy, lambda: make_eval_env(cfg), cfg.eval_episodes,
+                            cfg.seed)
 
     if not agent.complete_episodes:  # fixed-length rollouts continue episodes across updates
         if run.resume_state is not None and collector.replayable:
@@ -149,8 +175,8 @@ class RunningMeanStd:
 
 
 def normalize_obs(obs: np.ndarray, rms: RunningMeanStd | None, clip: float = 10.0) -> np.ndarray:
-    if rms is None:
-        return obs.astype(np.float32, copy=False)
+    if rms is None:  # images stay uint8 (a quarter of the memory); the CNN scales them
+        return obs if obs.dtype == np.uint8 else obs.astype(np.float32, copy=False)
     z = (obs - rms.mean) / np.sqrt(rms.var + 1e-8)
     # np.clip's Python dispatch costs more than the two ufuncs it calls, at one row per step
     return np.minimum(np.maximum(z, -clip, out=z), clip, out=z).astype(np.float32)
@@ -367,7 +393,9 @@ def deterministic_policy(policy: nn.Module, info: Spaces,
 
     @torch.no_grad()
     def act(obs: Any) -> Any:
-        x = torch.from_numpy(normalize_obs(np.asarray(obs, np.float64)[None], obs_rms))
+        raw = np.asarray(obs)
+        x = torch.from_numpy(normalize_obs(raw[None] if raw.dtype == np.uint8 else
+                                           raw.astype(np.float64)[None], obs_rms))
         a = policy.mode(x)[0].numpy()
         return int(a) if info.discrete else info.clip(a)
 
