@@ -152,3 +152,17 @@ def test_default_checkpoints_lose_at_most_a_tenth_of_a_run(tmp_path: Path) -> No
     assert run.config.checkpoint_every is None and run.config.checkpoint_interval == 200
     steps = [s for s, _ in checkpoint.list_checkpoints(run.run_dir / "checkpoints")]
     assert len(steps) == 3 and steps[-1] == 2_000  # the newest 3 of ≥ 10 are kept
+
+
+def test_tensorboard_shows_a_non_finite_value(tmp_path: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from tdrl.logger import MetricsLogger
+
+    logger = MetricsLogger(tmp_path)
+    logger.log(1, {"loss/q": float("nan"), "loss/pi": 0.5})
+    logger.close()
+    events = EventAccumulator(str(tmp_path))
+    events.Reload()
+    assert set(events.Tags()["scalars"]) >= {"loss/q", "loss/pi"}
+    assert np.isnan(events.Scalars("loss/q")[0].value)

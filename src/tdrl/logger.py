@@ -142,10 +142,9 @@ class MetricsLogger:
         else:
             with self.path.open("a", newline="") as f:
                 csv.DictWriter(f, fieldnames=self.columns).writerow(row)
-        if self.writer is not None:
+        if self.writer is not None:  # NaN and inf too: a divergence shows in TensorBoard
             for k, v in values.items():
-                if math.isfinite(v):
-                    self.writer.add_scalar(k, v, int(step))
+                self.writer.add_scalar(k, v, int(step))
         return values
 
     def flush(self) -> None:
