@@ -139,11 +139,11 @@ def profile_updates(algo: str, env: str, hidden: tuple[int, ...], n: int = 200,
     batches shaped like `env`'s data."""
     from torch.profiler import ProfilerActivity, profile
 
-    import tdrl.nets
     import tdrl.fast
+    import tdrl.nets
     from tdrl.algos import ddpg, sac, td3
-    from tdrl.replay import Batch
     from tdrl.envs.spaces import check_spaces
+    from tdrl.replay import Batch
     from tdrl.utils import flush_denormals, matmul_precision
 
     mod, cls = {"ddpg": (ddpg, ddpg.DDPG), "td3": (td3, td3.TD3), "sac": (sac, sac.SAC)}[algo]
