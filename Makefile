@@ -7,7 +7,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 comma  := ,
-EXTRAS ?= dev,video,grasp,atari,mujoco,docs,sweep,export
+EXTRAS ?= dev,video,grasp,atari,mujoco,docs,sweep,export,track
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: demo docs test lint install clean

@@ -25,6 +25,7 @@ from tdrl.errors import DISK_FULL_ERRNOS, CheckpointError, UserError
 from tdrl.evaluation import Policy, evaluate_policy
 from tdrl.registry import AlgoSpec, find_preset, get_algo
 from tdrl.run import Run, read_run_config
+from tdrl.tracking import TRACKERS
 from tdrl.utils import resolve_device, set_threads
 from tdrl.video import select_gl_backend
 
@@ -77,12 +78,15 @@ def warn_unusual(cfg: Any) -> None:
 def train(algo: str | None = None, env: Any = None, *, config: str | Path | None = None,
           run_dir: str | Path | None = None, resume: str | Path | None = None,
           progress: bool = True, use_preset: bool = True, verbose: bool = True,
-          **overrides: Any) -> TrainResult:
-    """Train `algo` on `env`; keyword overrides are config fields (`total_steps=10_000`).
+          track: str = "none", **overrides: Any) -> TrainResult:
+    """Train `algo` on `env`; keyword overrides are config fields (`total_steps=10_000`);
+    `track="wandb"` also logs to Weights & Biases (offline unless WANDB_MODE says otherwise).
 
     `env` is an env string (an id, `module:EnvId-v0`, `module:ClassName`), a `gymnasium.Env`
     subclass or a function returning an env (see `tdrl.envs.env_string`)."""
     notes: list[str] = []
+    if track not in TRACKERS:  # before a run dir exists
+        raise UserError(f"--track takes one of {', '.join(TRACKERS)}, got '{track}'")
     env = env_string(env, notes)
     if resume is not None:
         treat_as_data(resume)  # an env module inside the run dir is never imported
@@ -113,6 +117,11 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
             print(note)
         print(f"run dir: {run.dir}")
     set_threads(getattr(cfg, "threads", 1))  # tabular methods have no torch threads
+    try:
+        run.track(track)
+    except UserError:
+        run.close()
+        raise
     try:
         summary = _train_keeping_config(spec, cfg, run, saved_config if resume else None)
     except KeyboardInterrupt:

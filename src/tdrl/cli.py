@@ -55,6 +55,9 @@ def _train_parser(algo: str | None, defaults: dict[str, Any] | None, cls: type |
     p.add_argument("--run-dir", type=Path, help="where to write the run (default: runs/...)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue a run from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--track", choices=["none", "wandb"], default="none",
+                   help="also log to Weights & Biases (offline unless WANDB_MODE=online; "
+                        "pip install 'tdrl[track]')")
     if cls is not None:
         group = p.add_argument_group(f"{algo} config")
         add_config_arguments(group, cls, defaults or {})  # type: ignore[arg-type]
@@ -104,11 +107,12 @@ def cmd_train(argv: list[str]) -> int:
         return 0
     overrides = {k: getattr(ns, k) for k in field_types(cls) if hasattr(ns, k)}
     if ns.resume is not None:
-        result = train(algo, resume=ns.resume, progress=not ns.quiet, **overrides)
+        result = train(algo, resume=ns.resume, progress=not ns.quiet, track=ns.track,
+                       **overrides)
     else:
         env = overrides.pop("env", None)
         result = train(algo, env, config=ns.config, run_dir=ns.run_dir, progress=not ns.quiet,
-                       use_preset=not ns.no_preset, **overrides)
+                       use_preset=not ns.no_preset, track=ns.track, **overrides)
     print(f"done: {_fmt(result.summary)}")
     print(f"results in {result.run_dir}  (tensorboard --logdir {result.run_dir.parent})")
     return 0

@@ -242,6 +242,7 @@ class Run:
     last_logged: dict[str, float] = field(init=False, default_factory=dict)
     signals: Signals = field(init=False, default_factory=Signals)
     lock: RunLock = field(init=False)
+    tracker: Any = field(init=False, default=None)  # tdrl.tracking: W&B, when asked for
 
     def __post_init__(self) -> None:
         self.dir = Path(self.dir)
@@ -317,8 +318,16 @@ class Run:
         stops with one line naming it."""
         values = self.logger.log(step, metrics)
         self.last_logged.update(values)
+        if self.tracker is not None:
+            self.tracker.log(step, values)
         self.check_metrics(step, values)
         return values
+
+    def track(self, kind: str) -> None:
+        """Also send every logged row to an experiment tracker (`tdrl.tracking`)."""
+        from tdrl.tracking import make_tracker
+
+        self.tracker = make_tracker(kind, self.dir, self.algo, to_dict(self.cfg))
 
     def check_metrics(self, step: int, values: dict[str, float]) -> None:
         """Stop on the first non-finite logged value (losses, Q-values, returns): checked when
@@ -391,6 +400,9 @@ class Run:
 
     def close(self) -> None:
         self.logger.close()
+        if self.tracker is not None:
+            self.tracker.close()
+            self.tracker = None
         self.signals.restore()
         self.lock.release()
 

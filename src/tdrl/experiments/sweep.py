@@ -290,12 +290,13 @@ def run_trial(config: dict[str, Any]) -> None:
 
     def work() -> None:
         try:
+            track = config.get("track", "none")
             if resume:
-                result = train(resume=run_dir, progress=False, verbose=False)
+                result = train(resume=run_dir, progress=False, verbose=False, track=track)
             else:
                 fields = {k: v for k, v in trial.config.items() if k != "env"}
                 result = train(config["algo"], trial.env, run_dir=run_dir, progress=False,
-                               use_preset=False, verbose=False, **fields)
+                               use_preset=False, verbose=False, track=track, **fields)
             outcome["summary"] = result.summary
         except BaseException as e:  # handed to the Tune thread, which raises it
             outcome["error"] = e
@@ -434,7 +435,7 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> bool:
 
 
 def run_sweep(spec: SweepSpec, address: str | None = None, resume: bool = False,
-              quiet: bool = False, print_every_s: float = 15.0) -> dict[str, int]:
+              quiet: bool = False, print_every_s: float = 15.0, track: str = "none") -> dict[str, int]:
     """Run (or, with resume, finish) a sweep; returns counts of done / failed trials.
 
     A new sweep writes DIR/sweep.json once Ray is up, so a wrong --address leaves nothing."""
@@ -462,7 +463,7 @@ def run_sweep(spec: SweepSpec, address: str | None = None, resume: bool = False,
                 shutil.rmtree(path)
             tuner = tune.Tuner(
                 trainable,
-                param_space={"algo": spec.algo, "out": str(out),
+                param_space={"algo": spec.algo, "out": str(out), "track": track,
                              "trial": tune.grid_search([t.__dict__ for t in spec.trials])},
                 tune_config=tune.TuneConfig(trial_name_creator=_trial_name,
                                             trial_dirname_creator=_trial_name,
@@ -535,6 +536,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-failures", type=int, default=2, metavar="K",
                    help="retries of a trial whose process dies (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress table")
+    p.add_argument("--track", choices=["none", "wandb"], default="none",
+                   help="each trial also logs to Weights & Biases (offline unless WANDB_MODE=online)")
     return p
 
 
@@ -554,7 +557,7 @@ def main(argv: list[str]) -> int:
             raise UserError("--resume DIR takes no other sweep settings (they are in "
                             f"DIR/{SWEEP_FILE}); run `tdrl sweep --resume {ns.resume}`")
         spec = load_spec(ns.resume)
-        counts = run_sweep(spec, ns.address, resume=True, quiet=ns.quiet)
+        counts = run_sweep(spec, ns.address, resume=True, quiet=ns.quiet, track=ns.track)
         return _finish(spec, counts)
     if algo is None:
         raise UserError("name an algorithm: `tdrl sweep ALGO --env ID --seeds 0-4 --out DIR` "
@@ -585,7 +588,7 @@ def main(argv: list[str]) -> int:
     trials = plan_trials(algo, envs, grid, seeds, fixed)
     spec = SweepSpec(algo, envs, grid, seeds, fixed, ns.out, ns.cpus_per_trial, ns.max_failures,
                      trials)
-    counts = run_sweep(spec, ns.address, quiet=ns.quiet)
+    counts = run_sweep(spec, ns.address, quiet=ns.quiet, track=ns.track)
     return _finish(spec, counts)
 
 

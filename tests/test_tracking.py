@@ -1,0 +1,35 @@
+"""--track wandb: every logged row also goes to a W&B run, offline, inside the run dir; a resume
+continues the same W&B run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import tdrl
+from tdrl.errors import UserError
+
+wandb = pytest.importorskip("wandb")
+
+
+def test_wandb_offline_run_in_the_run_dir_resumes_the_same_run(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    kw = {"total_steps": 2_000, "log_every": 500, "eval_episodes": 0, "progress": False,
+          "verbose": False}
+    first = tdrl.train("q_learning", "tdrl/GridWorld-v0", run_dir=tmp_path / "r", track="wandb",
+                       **kw)
+    runs = sorted((first.run_dir / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and list(runs[0].glob("*.wandb"))
+    run_id = runs[0].name.rsplit("-", 1)[-1]
+    tdrl.train(resume=first.run_dir, total_steps=3_000, progress=False, verbose=False,
+               track="wandb")
+    ids = {p.name.rsplit("-", 1)[-1] for p in (first.run_dir / "wandb").glob("offline-run-*")}
+    assert ids == {run_id}  # the resume wrote to the same W&B run
+
+
+def test_an_unknown_tracker_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match="--track takes one of none, wandb"):
+        tdrl.train("q_learning", "tdrl/GridWorld-v0", run_dir=tmp_path / "x", total_steps=10,
+                   track="mlflow", progress=False, verbose=False)
+    assert not (tmp_path / "x").exists()
