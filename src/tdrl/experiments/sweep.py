@@ -420,7 +420,7 @@ def _init_ray(address: str | None, cpus_per_trial: float) -> bool:
             ray.init(address=address, log_to_driver=False)
         else:
             # address="local": always a Ray of our own; a bare ray.init() would join whatever
-            # cluster `ray start` last left on this machine (even a stale one)
+            # cluster `ray start` last left running on the host (even a stale one)
             ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False,
                      log_to_driver=False)
     except ConnectionError as e:

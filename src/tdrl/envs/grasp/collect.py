@@ -123,7 +123,7 @@ def _episodes(episodes: int, split: str, seed: int, noise: float, num_points: in
                         "pip install 'tdrl[sweep]' or pass --workers 1") from e
     started = not ray.is_initialized()
     if started:
-        # a Ray of our own, not whatever cluster `ray start` last left on this machine
+        # a Ray of our own, not whatever cluster `ray start` last left running on the host
         ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     try:
         actors = [ray.remote(num_cpus=1)(EpisodeRunner).remote(*args) for _ in range(workers)]
