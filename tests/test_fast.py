@@ -55,3 +55,34 @@ def test_clip_grad_norm_matches_torch() -> None:
     assert torch.allclose(norm, ref_norm)
     for g, p in zip(grads, params, strict=True):
         assert torch.allclose(g, p.grad)
+
+
+def test_every_fast_path_equals_its_public_api_fallback(monkeypatch) -> None:
+    """With the private torch entry points switched off (as on a torch build without them),
+    the same calls give the same numbers, bit for bit."""
+    import tdrl.fast as fast
+
+    g = torch.Generator().manual_seed(0)
+    a = [torch.randn(5, 3, generator=g), torch.randn(7, generator=g)]
+    b = [torch.randn(5, 3, generator=g), torch.randn(7, generator=g)]
+
+    def run_all() -> list[torch.Tensor]:
+        t, s = [x.clone() for x in a], [x.clone() for x in b]
+        fast.lerp_(t, s, 0.3)
+        c = [x.clone() for x in a]
+        fast.copy_(c, s)
+        grads = [x.clone() for x in b]
+        norm = fast.clip_grad_norm(grads, 0.5)
+        net = _net()
+        opt = fast.adam(net.parameters(), 1e-2)
+        x = torch.randn(16, 5, generator=torch.Generator().manual_seed(1))
+        for _ in range(3):
+            fast.descend(opt, net(x).square().mean())
+        return [*t, *c, *grads, norm, *net.parameters()]
+
+    with_fast = run_all()
+    monkeypatch.setattr(fast, "AVAILABLE", {k: False for k in fast.AVAILABLE})
+    assert not fast.use_fast("_fused_adam_")
+    without = run_all()
+    for p, q in zip(with_fast, without, strict=True):
+        assert torch.equal(p, q)
