@@ -131,7 +131,7 @@ def test_config_errors_are_one_line_user_errors(tmp_path: Path) -> None:
         vpg.Config(gamma=1.5)
     with pytest.raises(ConfigError, match="device cpu"):
         ppo.Config(device="cuda")
-    with pytest.raises(UserError, match="Box observations.*FlattenObservation"):
+    with pytest.raises(UserError, match=r"Box observations.*FlattenObservation"):
         tdrl.train("ppo", env="Blackjack-v1", run_dir=tmp_path / "x", **QUIET)
 
 
