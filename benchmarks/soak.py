@@ -105,8 +105,8 @@ def soak(family: str, kills: int, root: Path, rng: random.Random,
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env=env)
         # the first kill lands early (before the first checkpoint), the others anywhere
-        # within half a run's length, so that most kills land before the run could finish
-        longest = max_delay if max_delay is not None else 0.5 * ref_s
+        # within a quarter of a run's length, so that most kills land before it could finish
+        longest = max_delay if max_delay is not None else 0.25 * ref_s
         delay = rng.uniform(0.5, 3.0) if k == 0 else rng.uniform(1.0, max(2.0, longest))
         time.sleep(delay)
         had_ckpt = any((victim / "checkpoints").glob("step_*.pt"))
@@ -138,7 +138,7 @@ def main() -> None:
     parser.add_argument("--kills", type=int, default=8, help="kills per family")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-delay", type=float, default=None,
-                        help="longest wait (s) before a kill (default: half the reference run)")
+                        help="longest wait (s) before a kill (default: a quarter of the reference run)")
     parser.add_argument("--record", action="store_true", help="write benchmarks/results/soak")
     args = parser.parse_args()
     rng = random.Random(args.seed)
