@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 FAMILIES: dict[str, list[str]] = {
     "q_learning": ["q_learning", "--env", "tdrl/GridWorld-v0", "--total-steps", "60000",
                    "--checkpoint-every", "2000", "--eval-episodes", "0"],
-    "dqn": ["dqn", "--env", "CartPole-v1", "--total-steps", "6000", "--learning-starts", "500",
+    "dqn": ["dqn", "--env", "CartPole-v1", "--total-steps", "12000", "--learning-starts", "500",
             "--checkpoint-every", "250", "--eval-every", "2000", "--eval-episodes", "2"],
     "sac": ["sac", "--env", "Pendulum-v1", "--total-steps", "1500", "--learning-starts", "200",
             "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--checkpoint-every", "100",
@@ -41,10 +41,10 @@ FAMILIES: dict[str, list[str]] = {
     "td3": ["td3", "--env", "Pendulum-v1", "--total-steps", "1500", "--learning-starts", "200",
             "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--checkpoint-every", "100",
             "--eval-episodes", "0", "--buffer-size", "5000", "--batch-size", "64"],
-    "ddpg": ["ddpg", "--env", "Pendulum-v1", "--total-steps", "1500", "--learning-starts", "200",
+    "ddpg": ["ddpg", "--env", "Pendulum-v1", "--total-steps", "3000", "--learning-starts", "200",
              "--actor-hidden", "32,32", "--critic-hidden", "32,32", "--checkpoint-every", "100",
              "--eval-episodes", "0", "--buffer-size", "5000", "--batch-size", "64"],
-    "ppo": ["ppo", "--env", "CartPole-v1", "--total-steps", "12288", "--num-envs", "1",
+    "ppo": ["ppo", "--env", "CartPole-v1", "--total-steps", "24576", "--num-envs", "1",
             "--n-steps", "256",
             "--checkpoint-every", "512", "--eval-episodes", "0", "--normalize-obs", "true"],
     "vpg": ["vpg", "--env", "CartPole-v1", "--total-steps", "12000", "--num-envs", "1",
@@ -105,8 +105,8 @@ def soak(family: str, kills: int, root: Path, rng: random.Random,
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env=env)
         # the first kill lands early (before the first checkpoint), the others anywhere
-        # within a quarter of a run's length, so that most kills land before it could finish
-        longest = max_delay if max_delay is not None else 0.25 * ref_s
+        # within half a run's length, so that most kills land before it could finish
+        longest = max_delay if max_delay is not None else 0.5 * ref_s
         delay = rng.uniform(0.5, 3.0) if k == 0 else rng.uniform(1.0, max(2.0, longest))
         time.sleep(delay)
         had_ckpt = any((victim / "checkpoints").glob("step_*.pt"))
@@ -138,7 +138,7 @@ def main() -> None:
     parser.add_argument("--kills", type=int, default=8, help="kills per family")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-delay", type=float, default=None,
-                        help="longest wait (s) before a kill (default: a quarter of the reference run)")
+                        help="longest wait (s) before a kill (default: half the reference run)")
     parser.add_argument("--record", action="store_true", help="write benchmarks/results/soak")
     args = parser.parse_args()
     rng = random.Random(args.seed)
