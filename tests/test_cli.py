@@ -16,7 +16,8 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
     return code, out, err
 
 
-def assert_user_error(capsys, argv: list[str], *fragments: str) -> None:
+def assert_user_error(capsys, argv: list[str], *fragments: str) -> str:
+    """Exit 2 with exactly one `tdrl: error:` line holding every fragment; returns that line."""
     code, _, err = run_cli(capsys, *argv)
     assert code == 2, err
     assert "Traceback" not in err
@@ -24,6 +25,7 @@ def assert_user_error(capsys, argv: list[str], *fragments: str) -> None:
     assert len(lines) == 1 and lines[0].startswith("tdrl: error: "), err
     for fragment in fragments:
         assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
 
 
 @pytest.mark.parametrize("argv, fragments", [

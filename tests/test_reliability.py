@@ -18,26 +18,10 @@ import torch
 import tdrl
 from tdrl import checkpoint
 from tdrl.api import resolve_config
-from tdrl.cli import main
 from tdrl.errors import CheckpointError
 from tdrl.logger import MetricsLogger, Progress, format_duration
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line_error(capsys, argv: list[str], *fragments: str) -> str:
-    code, _, err = run_cli(capsys, *argv)
-    assert code == 2, err
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("tdrl: error: "), err
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
+from test_cli import assert_user_error as assert_one_line_error
+from test_cli import run_cli
 
 
 def overwrite_middle(path: Path, n: int = 64) -> None:

@@ -39,6 +39,11 @@ def plot_learning_curves(run_dirs: list[Path], out: Path, metric: str | None = N
     seeds shaded as mean ± std; see `draw_learning_curves`."""
     fig, ax = plt.subplots(figsize=(7, 4.2))
     draw_learning_curves(ax, run_dirs, metric)
+    return save_figure(fig, out)
+
+
+def save_figure(fig: Any, out: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close a figure; returns the path."""
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -199,6 +199,8 @@ def plot_report(configs: list[ConfigRuns], metric: str, out: Path, reps: int = 5
     import matplotlib.pyplot as plt
     import scipy.stats
 
+    from tdrl.plotting import save_figure
+
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for c in configs:
         curves = [cv for cv in (_curve(r, metric) for r in c.run_dirs) if len(cv[0])]
@@ -225,12 +227,7 @@ def plot_report(configs: list[ConfigRuns], metric: str, out: Path, reps: int = 5
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def format_table(report: dict[str, Any]) -> str:
