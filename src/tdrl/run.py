@@ -120,7 +120,8 @@ def check_env_values(step: int, rew: np.ndarray, obs: np.ndarray, run_dir: Path)
         raise non_finite(step, "the env's observation", "env", run_dir)
 
 
-def _non_finite_tensor(state: Any, skip: tuple[str, ...] = ("buffer", "memory")) -> str | None:
+def _non_finite_tensor(state: Any, skip: tuple[str, ...] = ("buffer", "memory", "d_expert",
+                                                           "d_online")) -> str | None:
     """The key path of the first floating tensor in `state` holding NaN or inf, else None;
     replay memories are skipped (their observations are checked as they arrive)."""
     stack: list[tuple[str, Any]] = [("", state)]
