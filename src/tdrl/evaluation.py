@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -76,5 +77,8 @@ def _record(env: gym.Env, video_dir: Path) -> gym.Env:
         import moviepy  # noqa: F401  (RecordVideo writes through moviepy)
     except ImportError as e:
         raise UserError("--video needs moviepy; run: pip install 'tdrl[video]'") from e
-    return gym.wrappers.RecordVideo(env, str(video_dir), episode_trigger=lambda _: True,
-                                    disable_logger=True)
+    with warnings.catch_warnings():
+        if not any(Path(video_dir).glob("*.mp4")):  # the folder tdrl just made: nothing to lose
+            warnings.filterwarnings("ignore", message=".*Overwriting existing videos")
+        return gym.wrappers.RecordVideo(env, str(video_dir), episode_trigger=lambda _: True,
+                                        disable_logger=True)
