@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -202,6 +202,14 @@ def make_value(obs_dim: int, hidden: tuple[int, ...], activation: str,
     if ortho_init:
         orthogonal_init(value, head_gain=1.0)
     return value
+
+
+def make_networks(cfg: Any, info: Spaces) -> tuple[nn.Module, nn.Module]:
+    """(π_θ, V_φ) for an on-policy config (hidden, activation, log_std_init, ortho_init)."""
+    policy = make_policy(info, cfg.hidden, cfg.activation, cfg.log_std_init, cfg.ortho_init)
+    value = make_value(info.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init,
+                       image_shape=info.obs_shape if is_image(info) else None)
+    return policy, value
 
 
 # ---- normalisation -----------------------------------------------------------------------

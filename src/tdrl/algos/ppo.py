@@ -25,7 +25,7 @@ from tdrl.fast import FlatParameters, adam
 from tdrl.fast import step as adam_step
 from tdrl.loops.onpolicy import Rollout, deterministic_policy, rms_from_state, train_onpolicy
 from tdrl.loops.onpolicy import make_eval_env as make_eval_env  # `tdrl eval`: whole Atari games
-from tdrl.onpolicy import gae, is_image, make_policy, make_value, next_state_values, normalize
+from tdrl.onpolicy import gae, make_networks, make_policy, next_state_values, normalize
 from tdrl.run import Run
 
 # ---- the math ----------------------------------------------------------------------------
@@ -148,10 +148,7 @@ class PPO:
 
     def __init__(self, cfg: Config, spaces: Spaces):
         self.cfg = cfg
-        self.policy = make_policy(spaces, cfg.hidden, cfg.activation, cfg.log_std_init,
-                                  cfg.ortho_init)
-        self.value = make_value(spaces.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init,
-                                image_shape=spaces.obs_shape if is_image(spaces) else None)
+        self.policy, self.value = make_networks(cfg, spaces)
         self.params = FlatParameters([self.policy, self.value])
         self.opt = adam([self.params.param], cfg.lr, eps=1e-5)
         self.generator = torch.Generator().manual_seed(cfg.seed)

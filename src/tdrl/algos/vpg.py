@@ -32,9 +32,8 @@ from tdrl.loops.onpolicy import make_eval_env as make_eval_env  # `tdrl eval`: w
 from tdrl.onpolicy import (
     episode_return,
     gae,
-    is_image,
+    make_networks,
     make_policy,
-    make_value,
     next_state_values,
     normalize,
     reward_to_go,
@@ -143,10 +142,7 @@ class VPG:
 
     def __init__(self, cfg: Config, spaces: Spaces):
         self.cfg = cfg
-        self.policy = make_policy(spaces, cfg.hidden, cfg.activation, cfg.log_std_init,
-                                  cfg.ortho_init)
-        self.value = make_value(spaces.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init,
-                                image_shape=spaces.obs_shape if is_image(spaces) else None)
+        self.policy, self.value = make_networks(cfg, spaces)
         self.pi_opt = adam(self.policy.parameters(), cfg.pi_lr)
         self.vf_opt = adam(self.value.parameters(), cfg.vf_lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
