@@ -60,11 +60,18 @@ def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, n
         successes.append(ep.success)
         bar.update(len(lengths), success=float(np.mean(successes)))
     bar.close()
+    return dataset_arrays(replay, starts, lengths, successes, seed)
+
+
+def dataset_arrays(replay: Any, starts: list[int], lengths: list[int], successes: list[bool],
+                   seed: int) -> dict[str, np.ndarray]:
+    """A dataset file's arrays: every stored step of `replay`, plus where each episode starts,
+    its length, seed (seed + i) and success."""
     state = replay.state_dict()
     data = {k: state[k].numpy() for k in STEP_KEYS}
     data |= {"episode_start": np.asarray(starts, np.int64),
              "episode_length": np.asarray(lengths, np.int64),
-             "episode_seed": seed + np.arange(episodes, dtype=np.int64),
+             "episode_seed": seed + np.arange(len(lengths), dtype=np.int64),
              "episode_success": np.asarray(successes, bool), "format": np.asarray(FORMAT)}
     return data
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from tdrl.envs.grasp.collect import FORMAT, STEP_KEYS
+from tdrl.envs.grasp.collect import dataset_arrays
 from tdrl.envs.grasp.expert import DartNoise, ExpertConfig, GraspExpert
 
 
@@ -45,10 +45,4 @@ def collect_with_options(episodes: int, split: str, seed: int, noise: float,
     finally:
         bar.close()
         env.close()
-    state = replay.state_dict()
-    data = {k: state[k].numpy() for k in STEP_KEYS}
-    data |= {"episode_start": np.asarray(starts, np.int64),
-             "episode_length": np.asarray(lengths, np.int64),
-             "episode_seed": seed + np.arange(episodes, dtype=np.int64),
-             "episode_success": np.asarray(successes, bool), "format": np.asarray(FORMAT)}
-    return data
+    return dataset_arrays(replay, starts, lengths, successes, seed)
