@@ -337,3 +337,19 @@ def test_cli_collect_with_handover_writes_a_dataset(tmp_path, capsys) -> None:
     data = load_demonstrations(out)
     assert data["points"].shape[1:] == (32, 3)
     assert data["episode_seed"].tolist() == [10003]
+
+
+def test_collect_demonstrations_takes_env_kwargs_and_the_expert_config() -> None:
+    from tdrl.envs.grasp.collect import collect_demonstrations
+    from tdrl.envs.grasp.expert import ExpertConfig
+
+    moving = {"motion": "handover", "num_points": 32}
+    never = collect_demonstrations(1, "test", 10003, env_kwargs=moving,
+                                   expert=ExpertConfig(replan="never"), progress=False)
+    always = collect_demonstrations(1, "test", 10003, env_kwargs=moving, progress=False)
+    # the open-loop miss and the closed-loop grasp of the episode above, on a moving object
+    assert never["episode_success"].tolist() == [False]
+    assert always["episode_success"].tolist() == [True]
+    assert always["points"].shape[1:] == (32, 3) and always["episode_seed"].tolist() == [10003]
+    with pytest.raises(ValueError, match="split"):
+        collect_demonstrations(1, "test", env_kwargs={"split": "train"}, progress=False)

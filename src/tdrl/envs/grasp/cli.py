@@ -7,7 +7,8 @@ once (open loop), ``--objects PATH`` grasps the user's own ``.urdf`` / ``.obj`` 
 ``tdrl grasp bench --episodes N [--num-points P] [--json]`` times the env alone (random
 actions drifting towards the object), separating step, reset and CPU time.
 ``tdrl grasp collect --episodes N --out DATA.npz [--split S] [--noise σ]`` writes expert
-demonstrations (observations, actions, expert labels, goal poses, success) as a `.npz`.
+demonstrations (observations, actions, expert labels, goal poses, success) as a `.npz`; it
+takes the same `--env-kwargs`, `--objects`, `--replan` and `--tilts-deg` as `expert`.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ def _scenario_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replan", default="always", help="always: the expert re-reads the "
                         "object pose every step (closed loop); never: it plans once at reset "
                         "and executes that plan (open loop)")
+    parser.add_argument("--tilts-deg", default=None, metavar="T[,T...]",
+                        help="approach tilts of the goal set, degrees (default 0,20,35; 0: only "
+                             "top-down grasps, as the GA-DDPG preset)")
 
 
 class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -64,9 +68,6 @@ def _parser() -> argparse.ArgumentParser:
     expert.add_argument("--noise", type=float, default=0.0,
                         help="DART noise: std of Gaussian noise on executed actions")
     expert.add_argument("--num-points", type=int, default=1024, help="points per observation")
-    expert.add_argument("--tilts-deg", default=None, metavar="T[,T...]",
-                        help="approach tilts of the goal set, degrees (default 0,20,35; 0: only "
-                             "top-down grasps, as the GA-DDPG preset)")
     expert.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _scenario_arguments(expert)
     collect = sub.add_parser("collect", help="write expert demonstrations to a .npz dataset",
@@ -154,12 +155,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.replan not in _REPLAN:
         return _user_error(f"unknown --replan {args.replan!r}; use one of {', '.join(_REPLAN)}")
     try:
-        env_kwargs = _env_kwargs(args)
+        env_kwargs, expert = _env_kwargs(args), _expert_config(args)
         if args.command == "collect":
-            return _collect(args, env_kwargs)
-        return _expert(args, env_kwargs)
+            return _collect(args, env_kwargs, expert)
+        return _expert(args, env_kwargs, expert)
     except UserError as e:  # e.g. none of --objects could be loaded
         return _user_error(str(e))
+
+
+def _expert_config(args: argparse.Namespace) -> Any:
+    """The ExpertConfig of --replan and --tilts-deg."""
+    from tdrl.envs.grasp.expert import ExpertConfig  # imports pybullet: only when used
+
+    if args.tilts_deg is None:
+        return ExpertConfig(replan=args.replan)
+    try:
+        return ExpertConfig(tilts_deg=tuple(float(t) for t in args.tilts_deg.split(",")),
+                            replan=args.replan)
+    except ValueError as e:  # not numbers, or out of range
+        raise UserError(f"--tilts-deg {args.tilts_deg!r}: {e}; pass e.g. --tilts-deg 0,20") from e
 
 
 def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -183,19 +197,9 @@ def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return kwargs
 
 
-def _expert(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
-    from tdrl.envs.grasp.expert import (  # imports pybullet: only when used
-        ExpertConfig,
-        run_expert_episodes,
-    )
+def _expert(args: argparse.Namespace, env_kwargs: dict[str, Any], config: Any) -> int:
+    from tdrl.envs.grasp.expert import run_expert_episodes  # imports pybullet: only when used
 
-    config = ExpertConfig(replan=args.replan)
-    if args.tilts_deg is not None:
-        try:
-            config = ExpertConfig(tilts_deg=tuple(float(t) for t in args.tilts_deg.split(",")),
-                                  replan=args.replan)
-        except ValueError as e:  # not numbers, or out of range
-            return _user_error(f"--tilts-deg {args.tilts_deg!r}: {e}; pass e.g. --tilts-deg 0,20")
     result = run_expert_episodes(args.split, args.episodes, args.seed, noise=args.noise,
                                  expert=config, **env_kwargs)
     result["replan"] = args.replan
@@ -214,26 +218,14 @@ def _expert(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
     return 0
 
 
-def _collect(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> int:
+def _collect(args: argparse.Namespace, env_kwargs: dict[str, Any], expert: Any) -> int:
     from tdrl.envs.grasp.collect import collect_demonstrations, save_demonstrations
 
-    plain = {"num_points": args.num_points, "include_gripper_points": args.gripper_points}
     if args.workers < 1:
         return _user_error(f"--workers must be at least 1, got {args.workers}")
-    if args.workers > 1 and not (env_kwargs == plain and args.replan == "always"):
-        return _user_error("--workers > 1 collects with the default env and expert only; "
-                           "drop --workers or the env/expert options")
-    if env_kwargs == plain and args.replan == "always":
-        data = collect_demonstrations(args.episodes, args.split, args.seed, args.noise,
-                                      args.num_points, args.gripper_points,
-                                      progress=not args.json, workers=args.workers)
-    else:  # moving objects, the user's objects or the open-loop expert
-        from tdrl.envs.grasp.collect_options import collect_with_options
-        from tdrl.envs.grasp.expert import ExpertConfig
-
-        data = collect_with_options(args.episodes, args.split, args.seed, args.noise,
-                                    env_kwargs, ExpertConfig(replan=args.replan),
-                                    progress=not args.json)
+    data = collect_demonstrations(args.episodes, args.split, args.seed, args.noise,
+                                  progress=not args.json, workers=args.workers,
+                                  env_kwargs=env_kwargs, expert=expert)
     path = save_demonstrations(args.out, data)
     result = {"out": str(path), "episodes": args.episodes, "steps": len(data["rew"]),
               "success_rate": float(data["episode_success"].mean()), "split": args.split,

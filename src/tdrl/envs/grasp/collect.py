@@ -25,12 +25,15 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tdrl.checkpoint import umask_mode
 from tdrl.errors import UserError
+
+if TYPE_CHECKING:
+    from tdrl.envs.grasp.expert import ExpertConfig
 
 FORMAT = "tdrl-grasp-demos-v1"
 STEP_KEYS = ("points", "next_points", "time_left", "next_time_left", "act", "rew", "terminated",
@@ -39,21 +42,33 @@ STEP_KEYS = ("points", "next_points", "time_left", "next_time_left", "act", "rew
 
 def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, noise: float = 0.0,
                            num_points: int = 1024, gripper_points: bool = False,
-                           progress: bool = True, workers: int = 1) -> dict[str, np.ndarray]:
+                           progress: bool = True, workers: int = 1,
+                           env_kwargs: dict[str, Any] | None = None,
+                           expert: ExpertConfig | None = None) -> dict[str, np.ndarray]:
     """Roll out the expert `episodes` times (episode i: reset(seed=seed + i)) and stack the steps.
 
-    Episode i runs in a fresh env reset with seed + i and draws its DART noise from its own
-    generator seeded by (seed, i), so `workers > 1` (Ray actors) returns exactly the dataset that
-    one process would.
+    The env is ``PandaGraspEnv(split=split, num_points=..., include_gripper_points=...,
+    **env_kwargs)`` (e.g. ``{"motion": "handover"}``, ``{"objects": PATH}``; keys there override
+    the two arguments) and the expert ``GraspExpert(env, expert)`` (e.g. ``ExpertConfig(
+    replan="never")``, the default expert if None). Episode i runs in a fresh env reset with
+    seed + i and draws its DART noise from its own generator seeded by (seed, i), so
+    `workers > 1` (Ray actors) returns exactly the dataset that one process would.
     """
+    from tdrl.envs.grasp.env import GraspConfig  # imports pybullet: only when used
     from tdrl.logger import Progress
     from tdrl.replay.grasp import GraspReplay
 
-    horizon = _horizon()
-    replay = GraspReplay(episodes * (horizon + 1), num_points, gripper_points, seed)
+    kwargs = {"num_points": num_points, "include_gripper_points": gripper_points,
+              **(env_kwargs or {})}
+    if "split" in kwargs:
+        raise ValueError("pass the split as `split`, not in env_kwargs")
+    env_cfg = GraspConfig(split=split, **kwargs)  # fails here, not in a Ray actor
+    replay = GraspReplay(episodes * (env_cfg.horizon + 1), env_cfg.num_points,
+                         env_cfg.include_gripper_points, seed)
     starts, lengths, successes = [], [], []
-    bar = Progress(episodes, f"collect {split}", enabled=progress)
-    for ep in _episodes(episodes, split, seed, noise, num_points, gripper_points, workers):
+    bar = Progress(episodes, f"collect {env_cfg.objects or split}", enabled=progress)
+    runner = EpisodeRunner(split, seed, noise, kwargs, expert)
+    for ep in _episodes(runner, episodes, workers):
         starts.append(len(replay))
         replay.add_episode(ep)
         lengths.append(len(ep))
@@ -76,12 +91,6 @@ def dataset_arrays(replay: Any, starts: list[int], lengths: list[int], successes
     return data
 
 
-def _horizon() -> int:
-    from tdrl.envs.grasp.env import GraspConfig  # imports pybullet: only when used
-
-    return GraspConfig().horizon
-
-
 class EpisodeRunner:
     """Rolls out expert episodes by index: in this process, or as a Ray actor.
 
@@ -91,21 +100,20 @@ class EpisodeRunner:
     found by comparing serial and parallel datasets). A fresh env costs about 0.3 s.
     """
 
-    def __init__(self, split: str, seed: int, noise: float, num_points: int,
-                 gripper_points: bool) -> None:
+    def __init__(self, split: str, seed: int, noise: float, env_kwargs: dict[str, Any],
+                 expert: ExpertConfig | None = None) -> None:
         self.split, self.seed, self.noise = split, seed, noise
-        self.num_points, self.gripper_points = num_points, gripper_points
+        self.env_kwargs, self.expert = dict(env_kwargs), expert
 
     def episode(self, i: int) -> Any:
         from tdrl.envs.grasp.env import PandaGraspEnv  # imports pybullet: only when used
         from tdrl.envs.grasp.expert import DartNoise, GraspExpert
         from tdrl.grasp_data import rollout
 
-        env = PandaGraspEnv(split=self.split, num_points=self.num_points,
-                            include_gripper_points=self.gripper_points)
+        env = PandaGraspEnv(split=self.split, **self.env_kwargs)
         try:
             rng = np.random.default_rng([self.seed, i])  # per episode: the same noise anywhere
-            return rollout(env, GraspExpert(env), self.seed + i, rng, None,
+            return rollout(env, GraspExpert(env, self.expert), self.seed + i, rng, None,
                            DartNoise(sigma=self.noise), label=True, hindsight=False)
         finally:
             env.close()
@@ -114,12 +122,10 @@ class EpisodeRunner:
         return [self.episode(i) for i in indices]
 
 
-def _episodes(episodes: int, split: str, seed: int, noise: float, num_points: int,
-              gripper_points: bool, workers: int) -> Iterator[Any]:
-    """Episodes 0..episodes-1 in order: in this process, or in chunks on `workers` Ray actors."""
-    args = (split, seed, noise, num_points, gripper_points)
+def _episodes(runner: EpisodeRunner, episodes: int, workers: int) -> Iterator[Any]:
+    """Episodes 0..episodes-1 in order: in this process, or in chunks on `workers` Ray actors
+    (each a copy of `runner`)."""
     if workers <= 1:
-        runner = EpisodeRunner(*args)
         yield from (runner.episode(i) for i in range(episodes))
         return
     try:
@@ -133,6 +139,7 @@ def _episodes(episodes: int, split: str, seed: int, noise: float, num_points: in
         # a Ray of our own, not whatever cluster `ray start` last left running on the host
         ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     try:
+        args = (runner.split, runner.seed, runner.noise, runner.env_kwargs, runner.expert)
         actors = [ray.remote(num_cpus=1)(EpisodeRunner).remote(*args) for _ in range(workers)]
         # small chunks keep every worker busy to the end; map() hands results back in order
         size = max(1, episodes // (4 * workers))
