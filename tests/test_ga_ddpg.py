@@ -325,6 +325,30 @@ def test_expert_tilts_reach_the_expert_and_its_goal_set(tmp_path, monkeypatch) -
     np.testing.assert_allclose(experts[0]._approaches, [[0.0, 0.0, -1.0]], atol=1e-12)
 
 
+def test_train_env_kwargs_reach_the_training_env_only(tmp_path, monkeypatch) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+
+    made: list[dict[str, object]] = []
+    real = ga_ddpg_train.make_env
+
+    def spy(env_id: str, **kwargs: object) -> object:
+        made.append(kwargs)
+        return real(env_id, **kwargs)
+
+    monkeypatch.setattr(ga_ddpg_train, "make_env", spy)
+    r = tdrl.train("ga_ddpg", run_dir=tmp_path / "run", progress=False, verbose=False,
+                   **{**TINY, "total_steps": 10, "eval_episodes": 1,
+                      "train_env_kwargs": {"motion": "handover", "motion_prob": 0.5}})
+    train_env, eval_env = made[0], made[-1]
+    assert train_env["split"] == "train" and train_env["motion"] == "handover"
+    assert train_env["motion_prob"] == 0.5 and train_env["num_points"] == 32
+    assert eval_env["split"] == "test" and "motion" not in eval_env  # nor in `tdrl eval RUN`
+    assert "eval/success_rate" in r.summary
+    with pytest.raises(gd.ConfigError, match="split"):
+        gd.Config(train_env_kwargs={"split": "test"})
+
+
 def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
     pytest.importorskip("pybullet")
     import tdrl

@@ -353,3 +353,51 @@ def test_collect_demonstrations_takes_env_kwargs_and_the_expert_config() -> None
     assert always["points"].shape[1:] == (32, 3) and always["episode_seed"].tolist() == [10003]
     with pytest.raises(ValueError, match="split"):
         collect_demonstrations(1, "test", env_kwargs={"split": "train"}, progress=False)
+
+
+def test_motion_prob_mixes_carried_and_resting_objects_per_episode() -> None:
+    env = PandaGraspEnv(num_points=16, motion="handover", motion_prob=0.5, split="test")
+    try:
+        carried = []
+        for seed in range(10000, 10012):
+            env.reset(seed=seed)
+            carried.append(env.scene.carried)
+        env.reset(seed=10000)
+        assert env.scene.carried == carried[0]  # the coin is part of the seeded episode
+        assert 0 < sum(carried) < len(carried)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="motion_prob"):
+        PandaGraspEnv(motion="handover", motion_prob=1.5)
+
+
+def test_dagger_labels_of_ga_ddpg_follow_the_current_pose_of_a_moving_object() -> None:
+    from tdrl.algos.ga_ddpg import Config
+    from tdrl.envs.grasp.expert import DartNoise
+    from tdrl.grasp_data import rollout
+
+    env = PandaGraspEnv(num_points=16, motion="handover", split="test")
+    expert = GraspExpert(env, Config(expert_tilts_deg=(0.0,)).expert_config())  # training's
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def learner(obs: dict[str, np.ndarray]) -> np.ndarray:
+        # called in the state the labels were just computed for: where the carried object is
+        # now, one step of its velocity ahead, and the expert's grasps in its frame
+        linear, _ = env.scene.bullet.getBaseVelocity(env.scene.object)
+        ahead = env.object_pose()
+        ahead[:3, 3] += 0.1 * np.asarray(linear)
+        seen.append((ahead, expert._grasps_obj.copy()))
+        return np.zeros(6, np.float32)  # the learner stays put while the hand moves
+
+    try:
+        ep = rollout(env, expert, 10003, np.random.default_rng(0), learner, DartNoise(), True,
+                     False)
+    finally:
+        env.close()
+    world_goals = [pose @ goal for pose, goal in zip(ep.ee_pose, ep.goal, strict=True)]
+    for world_goal, (ahead, grasps_obj) in zip(world_goals, seen, strict=True):
+        # g*_t is one of the grasps of the object *at step t*, not of its pose at reset
+        err = np.abs(geo.invert(ahead) @ world_goal - grasps_obj).max(axis=(1, 2)).min()
+        assert err < 1e-9
+    assert np.linalg.norm(world_goals[-1][:3, 3] - world_goals[0][:3, 3]) > 0.02
+    assert all(a is not None for a in ep.expert_act)  # every learner step has a DAgger label

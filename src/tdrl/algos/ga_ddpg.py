@@ -18,7 +18,7 @@ warm-up, online DAgger episodes, model selection) are in `ga_ddpg_train`; docs/g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -92,6 +92,10 @@ class Config(TorchRunConfig):
     """Object split of the training env (expert data and online episodes)."""
     eval_split: str = "test"
     """Held-out object split of evaluation (also `tdrl eval`'s default without --split)."""
+    train_env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Env options of the training env only, over env_kwargs (expert data, online episodes),
+    e.g. motion=handover,motion_prob=0.7; evaluation, model selection and `tdrl eval` of the
+    run see env_kwargs alone."""
     expert_episodes: int = 3_000
     """Offline expert episodes in D_expert (phase 1)."""
     dataset: str | None = None
@@ -196,7 +200,7 @@ class Config(TorchRunConfig):
         super().__post_init__()
         if self.num_envs != 1:
             raise ConfigError("ga_ddpg runs one env (the expert labels it); pass --num-envs 1")
-        if "split" in self.env_kwargs:
+        if "split" in self.env_kwargs or "split" in self.train_env_kwargs:
             raise ConfigError("put the split in train_split / eval_split, not env_kwargs; "
                               "pass --train-split train --eval-split test")
         for name in ("expert_drive_prob", "online_fraction", "lam", "pretrain_lam", "gamma"):

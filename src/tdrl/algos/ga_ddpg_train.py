@@ -86,14 +86,13 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
 def setup(cfg: Config, run: Run) -> Training:
     """Env, expert, agent and buffers; from `init_checkpoint` or the run's own checkpoint."""
     rng = seed_everything(cfg.seed)
-    env = make_env(cfg.env, split=cfg.train_split, **cfg.env_kwargs)
+    env = make_env(cfg.env, split=cfg.train_split, **{**cfg.env_kwargs, **cfg.train_env_kwargs})
     raw = env.unwrapped
     if not hasattr(raw, "ee_pose"):
         raise UserError(f"ga_ddpg needs tdrl/PandaGrasp-v0 (an expert), not {cfg.env}; use td3")
     expert = GraspExpert(env, cfg.expert_config())
     agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, resolve_device(cfg.device))
-    n = int(cfg.env_kwargs.get("num_points", 1024))
-    gp = bool(cfg.env_kwargs.get("include_gripper_points", False))
+    n, gp = raw.config.num_points, raw.config.include_gripper_points
     t = Training(cfg, env, expert, DartNoise(cfg.dart_sigma, cfg.dart_push_prob), agent,
                  GraspReplay(cfg.expert_buffer_size, n, gp, seed=cfg.seed + 1),
                  GraspReplay(cfg.online_buffer_size, n, gp, seed=cfg.seed + 2), rng)

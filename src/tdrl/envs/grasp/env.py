@@ -69,6 +69,9 @@ class GraspConfig:
     motion: str = "none"
     """``none``: the object rests on the table. ``handover``: a hand carries it along a smooth
     random path until the fingers have closed, then lets go (`motion.HandoverMotion`)."""
+    motion_prob: float = 1.0
+    """``motion="handover"``: probability that an episode's object is carried; the others rest
+    as with ``motion="none"`` (one env mixing moving and resting objects, for training)."""
     handover_speed: tuple[float, float] = (0.02, 0.05)
     """``motion="handover"``: range of each move's mean speed, m/s (peak 1.875× the mean)."""
     handover_reach: float = 0.08
@@ -97,6 +100,8 @@ class GraspConfig:
             raise ValueError("max_translation and max_rotation_deg must be positive step bounds")
         if self.motion not in MOTIONS:
             raise ValueError(f"motion={self.motion!r} is unknown; use one of {', '.join(MOTIONS)}")
+        if not 0.0 <= self.motion_prob <= 1.0:
+            raise ValueError(f"motion_prob={self.motion_prob} must lie in [0, 1]")
         self.handover_config()  # validates the handover fields
 
     def handover_config(self) -> HandoverConfig:
@@ -593,7 +598,9 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         # All randomness flows from self.np_random, so reset(seed=s) fixes the whole episode.
         self.scene.reset(self.np_random, cfg.start_distance, np.deg2rad(cfg.start_cone_deg),
                          np.deg2rad(cfg.start_jitter_deg))
-        if cfg.motion == "handover":  # drawn after the scene, so motion="none" draws as before
+        # drawn after the scene, so motion="none" draws as before (and motion_prob=1 draws no coin)
+        if cfg.motion == "handover" and (cfg.motion_prob >= 1.0
+                                         or self.np_random.uniform() < cfg.motion_prob):
             self.scene.carry(HandoverMotion(self._handover, self.np_random))
         self._t = 0
         self._episode += 1
