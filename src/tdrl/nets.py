@@ -5,7 +5,8 @@ from __future__ import annotations
 import copy
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -135,3 +136,76 @@ class QEnsemble(nn.Module):
                 # output) and saves an allocation plus a pass over (n, B, width) memory
                 h = h.relu_()
         return h.squeeze(-1)  # (n, B)
+
+
+# ---- many seeds at once (tdrl.loops.multiseed) --------------------------------------------
+
+
+class StackedNets(NamedTuple):
+    """K seeds' networks with stacked parameters, as an algorithm builds its agent from them:
+    the actor, the critic ensemble, SAC's log α (K,) (None for TD3) and the ξ / ε source."""
+
+    actor: nn.Module
+    critic: nn.Module
+    log_alpha: torch.Tensor | None
+    randn_like: Callable[[torch.Tensor], torch.Tensor]
+
+
+class StackedLinear(nn.Module):
+    """K `nn.Linear`s of one shape, one per seed, as one layer: `weight` (K, out, in) and `bias`
+    (K, out), the layers' own names and layouts with a leading seed dimension (so seed k's
+    state dict is the stacked one indexed by k). (K, B, in) → (K, B, out): one batched product
+    for all seeds, the reason to stack them."""
+
+    def __init__(self, layers: Sequence[nn.Linear]):
+        super().__init__()
+        self.weight = nn.Parameter(torch.stack([lin.weight.detach() for lin in layers]))
+        self.bias = nn.Parameter(torch.stack([lin.bias.detach() for lin in layers]))
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        # the transposed view costs no copy: the batched product reads it as it is
+        return batched_linear(h, self.weight.transpose(1, 2), self.bias.unsqueeze(1))
+
+
+class StackedMLP(nn.Sequential):
+    """K MLPs of one architecture (`mlp`), one per seed: each Linear a `StackedLinear` at the same
+    index, each activation as it was (they are elementwise). (K, B, in) → (K, B, out)."""
+
+    def __init__(self, mlps: Sequence[nn.Sequential]):
+        super().__init__(*[StackedLinear([m[i] for m in mlps]) if isinstance(layer, nn.Linear)  # type: ignore[misc]
+                           else copy.deepcopy(layer) for i, layer in enumerate(mlps[0])])
+
+
+class StackedQEnsemble(nn.Module):
+    """K seeds' `QEnsemble`s as one module: `weights.k` (K, n, fan_in, fan_out), `biases.k`
+    (K, n, 1, fan_out), QEnsemble's names with a leading seed dimension. All K·n members run
+    in one batched product per layer, each on its own seed's batch."""
+
+    def __init__(self, ensembles: Sequence[QEnsemble]):
+        super().__init__()
+        self.n = ensembles[0].n
+        self.weights = nn.ParameterList(
+            [nn.Parameter(torch.stack([e.weights[i].detach() for e in ensembles]))
+             for i in range(len(ensembles[0].weights))])
+        self.biases = nn.ParameterList(
+            [nn.Parameter(torch.stack([e.biases[i].detach() for e in ensembles]))
+             for i in range(len(ensembles[0].biases))])
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                member: int | None = None) -> torch.Tensor:
+        """Q_φi(s, a) of every seed and member: obs (K, B, |S|), act (K, B, |A|) → (K, n, B), or
+        (K, 1, B) for one `member`."""
+        x = torch.cat([obs, act], dim=-1)  # (K, B, d)
+        weights, biases = list(self.weights), list(self.biases)
+        if member is not None:  # TD3's actor only needs Q_φ1
+            weights = [w[:, member:member + 1] for w in weights]
+            biases = [b[:, member:member + 1] for b in biases]
+        k, n, batch = x.shape[0], weights[0].shape[1], x.shape[1]
+        # (K·n, B, d): member i of seed k sees seed k's batch
+        h = x.unsqueeze(1).expand(k, n, *x.shape[1:]).reshape(k * n, *x.shape[1:])
+        last = len(weights) - 1
+        for j, (w, b) in enumerate(zip(weights, biases, strict=True)):
+            h = batched_linear(h, w.reshape(k * n, *w.shape[2:]), b.reshape(k * n, *b.shape[2:]))
+            if j < last:
+                h = h.relu_()  # in place, as in QEnsemble
+        return h.view(k, n, batch)

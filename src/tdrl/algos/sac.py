@@ -18,6 +18,7 @@ finite where tanh saturates (1 − tanh² u underflows to 0 in float32 for |u| �
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +33,15 @@ from tdrl.evaluation import Policy
 from tdrl.fast import adam, descend, maybe_compile
 from tdrl.loops.actor_critic import learner_state, train_actor_critic
 from tdrl.loops.offpolicy import tensor_policy
-from tdrl.nets import QEnsemble, frozen_copy, linear, mlp, polyak_update, relu_inplace
+from tdrl.nets import (
+    QEnsemble,
+    StackedNets,
+    frozen_copy,
+    linear,
+    mlp,
+    polyak_update,
+    relu_inplace,
+)
 from tdrl.replay import Batch
 from tdrl.run import Run
 
@@ -43,9 +52,16 @@ LOG_2 = math.log(2.0)
 # ---- the math ----------------------------------------------------------------------------
 
 
+def gaussian_params(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """μ_θ(s) and log σ_θ(s) from the policy head's output (..., 2|A|), log σ clamped."""
+    mu, log_std = out.chunk(2, dim=-1)
+    return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+
 def squashed_gaussian(mu: torch.Tensor, log_std: torch.Tensor,
                       xi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """ã = tanh(μ + σ ⊙ ξ) and log π(ã|s); mu, log_std, xi: (B, |A|) → (B, |A|), (B,)."""
+    """ã = tanh(μ + σ ⊙ ξ) and log π(ã|s); mu, log_std, xi: (..., B, |A|) → (..., B, |A|),
+    (..., B)."""
     u = mu + log_std.exp() * xi  # reparameterised: differentiable in μ_θ and σ_θ
     # lecture's closed form with (u − μ)/σ = ξ
     logp_u = -0.5 * (xi.pow(2) + 2.0 * log_std + LOG_2PI).sum(dim=-1)
@@ -57,23 +73,28 @@ def squashed_gaussian(mu: torch.Tensor, log_std: torch.Tensor,
 def sac_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
                logp_next: torch.Tensor, alpha: torch.Tensor, gamma: float) -> torch.Tensor:
     """Line 12: y = r + γ (1 − d) (min_i Q_φtarg,i(s', ã') − α log π_θ(ã'|s')).
-    q_targ_next: (2, B), the rest (B,); d = terminated only (truncation bootstraps)."""
-    return rew + gamma * (1.0 - terminated) * (q_targ_next.min(dim=0).values - alpha * logp_next)
+    q_targ_next: (..., 2, B), the rest (..., B); d = terminated only (truncation bootstraps).
+    A leading dimension is one agent per seed (`tdrl.loops.multiseed`); α is then (K,)."""
+    y_soft = q_targ_next.min(dim=-2).values - alpha.unsqueeze(-1) * logp_next  # α per seed
+    return rew + gamma * (1.0 - terminated) * y_soft
 
 
 def q_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Line 13 for i = 1, 2 at once: Σ_i 1/|B| Σ (Q_φi(s, a) − y)²; q: (2, B), y: (B,)."""
-    return ((q - y) ** 2).mean(dim=1).sum()
+    """Line 13 for i = 1, 2 at once: Σ_i 1/|B| Σ (Q_φi(s, a) − y)²; q: (..., 2, B), y: (..., B)
+    → (...): one loss per seed, whose sum the optimiser descends (seeds share no parameter)."""
+    return ((q - y.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
 
 
 def pi_loss(q_pi: torch.Tensor, logp: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
-    """Line 14 as a loss: 1/|B| Σ (α log π_θ(ã|s) − min_i Q_φi(s, ã)); q_pi: (2, B)."""
-    return (alpha * logp - q_pi.min(dim=0).values).mean()
+    """Line 14 as a loss: 1/|B| Σ (α log π_θ(ã|s) − min_i Q_φi(s, ã)); q_pi: (..., 2, B),
+    logp: (..., B) → (...)."""
+    return (alpha.unsqueeze(-1) * logp - q_pi.min(dim=-2).values).mean(dim=-1)
 
 
 def alpha_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy: float) -> torch.Tensor:
-    """J(α) = −α (log π + H̄), averaged: raises α while the entropy −log π is below H̄."""
-    return -(log_alpha.exp() * (logp.detach() + target_entropy)).mean()
+    """J(α) = −α (log π + H̄), averaged over B: raises α while the entropy −log π is below H̄;
+    logp: (..., B) → (...)."""
+    return -(log_alpha.exp().unsqueeze(-1) * (logp.detach() + target_entropy)).mean(dim=-1)
 
 
 # ---- the policy --------------------------------------------------------------------------
@@ -87,16 +108,18 @@ class SquashedGaussianActor(nn.Module):
         self.trunk = mlp([obs_dim, *hidden], relu_inplace, relu_inplace)  # type: ignore[arg-type]
         self.head = nn.Linear(hidden[-1], 2 * act_dim)  # [μ, log σ] in one matmul
 
+    def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """μ_θ(s) and log σ_θ(s): (B, |A|) each."""
+        return gaussian_params(linear(self.trunk(obs), self.head))
+
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampled ã_θ(s, ξ) and log π_θ(ã|s): (B, |A|), (B,)."""
-        mu, log_std = linear(self.trunk(obs), self.head).chunk(2, dim=-1)
-        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        mu, log_std = self.gaussian(obs)
         return squashed_gaussian(mu, log_std, torch.randn_like(mu))
 
     def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
         """tanh(μ_θ(s)): the deterministic action used for evaluation."""
-        mu, _ = linear(self.trunk(obs), self.head).chunk(2, dim=-1)
-        return torch.tanh(mu)
+        return torch.tanh(self.gaussian(obs)[0])
 
 
 # ---- config ------------------------------------------------------------------------------
@@ -126,35 +149,50 @@ class Config(ActorCriticConfig):
 
 
 class SAC:
-    """π_θ, Q_φ1, Q_φ2 (one ensemble), their targets, α and the optimisers."""
+    """π_θ, Q_φ1, Q_φ2 (one ensemble), their targets, α and the optimisers.
 
-    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
+    `tdrl.loops.multiseed` passes K seeds' networks stacked (`stacked`): every tensor then has a
+    leading seed dimension, log α is (K,), ξ comes from one generator per seed (`randn_like`),
+    and each loss is one value per seed whose sum is descended (seeds share no parameter)."""
+
+    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu",
+                 stacked: StackedNets | None = None):
         self.cfg = cfg
-        self.actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden)
-        self.actor.to(device)
-        self.critic = QEnsemble(2, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
+        if stacked is None:
+            self.actor: Any = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim,
+                                                    cfg.actor_hidden).to(device)
+            self.critic: Any = QEnsemble(2, spaces.obs_dim, spaces.act_dim,
+                                         cfg.critic_hidden).to(device)
+            log_alpha = torch.tensor(math.log(cfg.alpha), device=device)
+            self.randn_like: Callable[[torch.Tensor], torch.Tensor] = torch.randn_like
+        else:
+            self.actor, self.critic, log_alpha, self.randn_like = stacked
         self.critic_targ = frozen_copy(self.critic)  # line 2: φ_targ,i ← φ_i (no policy target)
         self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = adam(self.critic.parameters(), cfg.critic_lr)
         # α = exp(log α) stays positive whatever step the optimiser takes
-        self.log_alpha = torch.tensor(math.log(cfg.alpha), device=device,
-                                      requires_grad=cfg.autotune_alpha)
+        self.log_alpha = log_alpha.requires_grad_(cfg.autotune_alpha)
         self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr) if cfg.autotune_alpha else None
         self.target_entropy = (-float(spaces.act_dim) if cfg.target_entropy is None
                                else cfg.target_entropy)
         self._q_loss = maybe_compile(self.compute_q_loss, cfg.compile)
         self._pi_loss = maybe_compile(self.compute_pi_loss, cfg.compile)
 
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """ã_θ(s, ξ), ξ ~ N(0, I), and log π_θ(ã|s): (B, |A|), (B,)."""
+        mu, log_std = self.actor.gaussian(obs)
+        return squashed_gaussian(mu, log_std, self.randn_like(mu))
+
     def explore(self, obs: torch.Tensor) -> torch.Tensor:
         """Line 4: a ~ π_θ(·|s)."""
-        return self.actor(obs)[0]
+        return self.sample(obs)[0]
 
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         return self.actor.mean_action(obs)
 
     def compute_q_loss(self, b: Batch, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():  # y is a fixed regression target; ã' is a fresh sample from π_θ
-            a2, logp_a2 = self.actor(b.next_obs)
+            a2, logp_a2 = self.sample(b.next_obs)
             y = sac_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), logp_a2, alpha,
                            self.cfg.gamma)
         q = self.critic(b.obs, b.act)  # (2, B): both critics in one batched call
@@ -162,7 +200,7 @@ class SAC:
 
     def compute_pi_loss(self, obs: torch.Tensor,
                         alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        a, logp = self.actor(obs)  # ã_θ(s) by the reparameterisation trick
+        a, logp = self.sample(obs)  # ã_θ(s) by the reparameterisation trick
         return pi_loss(self.critic(obs, a), logp, alpha), logp
 
     @property
@@ -173,8 +211,8 @@ class SAC:
     def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
         """Lines 12–13: soft clipped double-Q target, one descent step for both critics."""
         loss_q, q = self._q_loss(b, self.alpha)
-        descend(self.critic_opt, loss_q)
-        return {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean()}
+        descend(self.critic_opt, loss_q.sum())
+        return {"loss/q": loss_q.detach(), "debug/q1_mean": q[..., 0, :].mean(dim=-1)}
 
     def pi_step(self, obs: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Line 14: one ascent step on min_i Q_φi(s, ã) − α log π(ã|s) (touches only θ);
@@ -182,16 +220,16 @@ class SAC:
         # freeze Q_φ so the policy step computes (and changes) no critic gradient
         self.critic.requires_grad_(False)
         loss_pi, logp = self._pi_loss(obs, self.alpha)
-        descend(self.actor_opt, loss_pi)
+        descend(self.actor_opt, loss_pi.sum())
         self.critic.requires_grad_(True)
         logp = logp.detach()
-        return {"loss/pi": loss_pi.detach(), "train/entropy": -logp.mean()}, logp
+        return {"loss/pi": loss_pi.detach(), "train/entropy": -logp.mean(dim=-1)}, logp
 
     def alpha_step(self, logp: torch.Tensor) -> dict[str, torch.Tensor]:
         """One descent step on J(α) toward the target entropy H̄ (touches only log α)."""
         assert self.alpha_opt is not None
         loss_alpha = alpha_loss(self.log_alpha, logp, self.target_entropy)
-        descend(self.alpha_opt, loss_alpha)
+        descend(self.alpha_opt, loss_alpha.sum())
         return {"loss/alpha": loss_alpha.detach()}
 
     def update(self, b: Batch) -> dict[str, torch.Tensor]:

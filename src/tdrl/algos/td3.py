@@ -14,6 +14,7 @@ Actions live in [-1, 1]; noise scales σ, σ̃ and c are in units of half the ac
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,7 +27,7 @@ from tdrl.evaluation import Policy
 from tdrl.fast import adam, descend, maybe_compile
 from tdrl.loops.actor_critic import learner_state, train_actor_critic
 from tdrl.loops.offpolicy import tensor_policy
-from tdrl.nets import QEnsemble, deterministic_actor, frozen_copy, polyak_update
+from tdrl.nets import QEnsemble, StackedNets, deterministic_actor, frozen_copy, polyak_update
 from tdrl.replay import Batch
 from tdrl.run import Run
 
@@ -41,20 +42,22 @@ def smoothed_target_action(mu_targ_next: torch.Tensor, eps: torch.Tensor,
 
 def td3_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
                gamma: float) -> torch.Tensor:
-    """Trick 1: y = r + γ (1 − d) min_i Q_φi,targ(s', a'(s')); q_targ_next: (2, B) → y: (B,).
+    """Trick 1: y = r + γ (1 − d) min_i Q_φi,targ(s', a'(s')); q_targ_next: (..., 2, B) → y:
+    (..., B), a leading dimension being one agent per seed (`tdrl.loops.multiseed`).
     d = terminated only: a truncated episode still bootstraps from its true final s'."""
-    return rew + gamma * (1.0 - terminated) * q_targ_next.min(dim=0).values
+    return rew + gamma * (1.0 - terminated) * q_targ_next.min(dim=-2).values
 
 
 def q_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Line 13 for i = 1, 2 at once: Σ_i 1/|B| Σ (Q_φi(s, a) − y)²; q: (2, B), y: (B,).
-    The critics share no parameter, so the sum gives each its own MSBE gradient."""
-    return ((q - y) ** 2).mean(dim=1).sum()
+    """Line 13 for i = 1, 2 at once: Σ_i 1/|B| Σ (Q_φi(s, a) − y)²; q: (..., 2, B), y: (..., B)
+    → (...), one loss per seed. The critics (and seeds) share no parameter, so the sum gives
+    each its own MSBE gradient."""
+    return ((q - y.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
 
 
 def pi_loss(q1_pi: torch.Tensor) -> torch.Tensor:
-    """Line 14 as a loss: −1/|B| Σ Q_φ1(s, μ_θ(s))."""
-    return -q1_pi.mean()
+    """Line 14 as a loss: −1/|B| Σ Q_φ1(s, μ_θ(s)); q1_pi: (..., B) → (...)."""
+    return -q1_pi.mean(dim=-1)
 
 
 # ---- config ------------------------------------------------------------------------------
@@ -87,13 +90,23 @@ class Config(ActorCriticConfig):
 
 class TD3:
     """μ_θ, Q_φ1, Q_φ2 (one ensemble), their targets and optimisers; `update` is one critic
-    step and, every `policy_delay` calls, one policy step and the target updates."""
+    step and, every `policy_delay` calls, one policy step and the target updates.
 
-    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
+    `tdrl.loops.multiseed` passes K seeds' networks stacked (`stacked`): every tensor then has a
+    leading seed dimension, ε comes from one generator per seed (`randn_like`), and each loss is
+    one value per seed whose sum is descended (seeds share no parameter)."""
+
+    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu",
+                 stacked: StackedNets | None = None):
         self.cfg = cfg
-        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden)
-        self.actor.to(device)
-        self.critic = QEnsemble(2, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
+        if stacked is None:
+            self.actor: Any = deterministic_actor(spaces.obs_dim, spaces.act_dim,
+                                                  cfg.actor_hidden).to(device)
+            self.critic: Any = QEnsemble(2, spaces.obs_dim, spaces.act_dim,
+                                         cfg.critic_hidden).to(device)
+            self.randn_like: Callable[[torch.Tensor], torch.Tensor] = torch.randn_like
+        else:
+            self.actor, self.critic, _, self.randn_like = stacked
         self.actor_targ = frozen_copy(self.actor)  # line 2: θ_targ ← θ, φ_i,targ ← φ_i
         self.critic_targ = frozen_copy(self.critic)
         self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
@@ -105,7 +118,7 @@ class TD3:
     def explore(self, obs: torch.Tensor) -> torch.Tensor:
         """Line 4: a = clip(μ_θ(s) + ε, −1, 1), ε ~ N(0, σ)."""
         mu = self.actor(obs)
-        return (mu + self.cfg.action_noise * torch.randn_like(mu)).clamp(-1.0, 1.0)
+        return (mu + self.cfg.action_noise * self.randn_like(mu)).clamp(-1.0, 1.0)
 
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         return self.actor(obs)
@@ -113,29 +126,29 @@ class TD3:
     def compute_q_loss(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():  # y is a fixed regression target
             mu_targ_next = self.actor_targ(b.next_obs)  # (B, |A|)
-            eps = self.cfg.target_noise * torch.randn_like(mu_targ_next)
+            eps = self.cfg.target_noise * self.randn_like(mu_targ_next)
             a2 = smoothed_target_action(mu_targ_next, eps, self.cfg.noise_clip)
             y = td3_target(b.rew, b.terminated, self.critic_targ(b.next_obs, a2), self.cfg.gamma)
         q = self.critic(b.obs, b.act)  # (2, B): both critics in one batched call
         return q_loss(q, y), q.detach()
 
     def compute_pi_loss(self, obs: torch.Tensor) -> torch.Tensor:
-        return pi_loss(self.critic(obs, self.actor(obs), member=0)[0])
+        return pi_loss(self.critic(obs, self.actor(obs), member=0)[..., 0, :])
 
     def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
         """Line 13: both critics toward the clipped double-Q target, one optimiser step."""
         loss_q, q = self._q_loss(b)
-        descend(self.critic_opt, loss_q)
+        descend(self.critic_opt, loss_q.sum())
         self.n_critic_steps += 1
-        return {"loss/q": loss_q.detach(), "debug/q1_mean": q[0].mean(),
-                "debug/q2_mean": q[1].mean()}
+        return {"loss/q": loss_q.detach(), "debug/q1_mean": q[..., 0, :].mean(dim=-1),
+                "debug/q2_mean": q[..., 1, :].mean(dim=-1)}
 
     def pi_step(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
         """Line 14: one ascent step on Q_φ1(s, μ_θ(s)) (touches only θ)."""
         # freeze the critics so the policy step leaves them (and their grads) alone
         self.critic.requires_grad_(False)
         loss_pi = self._pi_loss(obs)
-        descend(self.actor_opt, loss_pi)
+        descend(self.actor_opt, loss_pi.sum())
         self.critic.requires_grad_(True)
         return {"loss/pi": loss_pi.detach()}
 
