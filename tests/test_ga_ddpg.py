@@ -349,6 +349,51 @@ def test_train_env_kwargs_reach_the_training_env_only(tmp_path, monkeypatch) -> 
         gd.Config(train_env_kwargs={"split": "test"})
 
 
+@pytest.mark.parametrize("self_bc", [False, True])
+def test_expert_false_never_calls_the_expert(tmp_path, monkeypatch, self_bc: bool) -> None:
+    pytest.importorskip("pybullet")
+    import tdrl
+    from tdrl.envs.grasp import expert as expert_module
+
+    tdrl.train("ga_ddpg", run_dir=tmp_path / "init", progress=False, verbose=False,
+               **{**TINY, "total_steps": 1, "online": False})
+    init = sorted((tmp_path / "init" / "checkpoints").glob("*.pt"))[-1]
+
+    def forbidden(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the expert was asked")
+
+    monkeypatch.setattr(ga_ddpg_train, "GraspExpert", forbidden)
+    for name in ("goal_pose", "action", "chosen_grasp", "grasp_set", "target_pose"):
+        monkeypatch.setattr(expert_module.GraspExpert, name, forbidden)
+    real = ga_ddpg_train.rollout
+
+    def succeeding(*args: object, **kwargs: object) -> object:
+        ep = real(*args, **kwargs)
+        ep.success = True  # as if every grasp had lifted: self_bc labels all of it
+        return ep
+
+    monkeypatch.setattr(ga_ddpg_train, "rollout", succeeding)
+    tdrl.train("ga_ddpg", run_dir=tmp_path / "ft", progress=False, verbose=False,
+               **{**TINY, "total_steps": 20, "expert": False, "init_checkpoint": str(init),
+                  "self_bc": self_bc})
+    state = torch.load(sorted((tmp_path / "ft" / "checkpoints").glob("*.pt"))[-1],
+                       weights_only=True)["state"]
+    assert state["d_expert"]["size"] == 0 and state["counters"]["expert_episodes"] == 0
+    n = state["d_online"]["size"]
+    online = {k: state["d_online"][k][:n] for k in ("has_expert", "expert_act", "act")}
+    assert n >= 20 and bool((online["has_expert"] == float(self_bc)).all())
+    if self_bc:  # the label is the executed action itself
+        torch.testing.assert_close(online["expert_act"], online["act"])
+    assert not (tmp_path / "ft" / "expert_dataset.pt").exists()
+
+
+def test_expert_false_needs_a_policy_to_start_from() -> None:
+    with pytest.raises(gd.ConfigError, match="init-checkpoint"):
+        gd.Config(expert=False)
+    with pytest.raises(gd.ConfigError, match="dataset"):
+        gd.Config(expert=False, init_checkpoint="a.pt", dataset="d.npz")
+
+
 def test_resume_reuses_buffers_and_dataset(tmp_path) -> None:
     pytest.importorskip("pybullet")
     import tdrl

@@ -13,14 +13,17 @@ from tdrl.envs.grasp.expert import DartNoise, GraspExpert, LabelKind
 from tdrl.replay.grasp import Episode, hindsight_goals
 
 
-def rollout(env: Any, expert: GraspExpert, seed: int, rng: np.random.Generator,
+def rollout(env: Any, expert: GraspExpert | None, seed: int, rng: np.random.Generator,
             policy: Callable[[dict[str, np.ndarray]], np.ndarray] | None,
             dart: DartNoise, label: bool, hindsight: bool,
             dagger_label: LabelKind = "expert") -> Episode:
     """Run one episode. ``policy=None``: the expert drives (its label DART-perturbed before
     execution); else the learner drives and, if ``label``, the expert labels its states (DAgger)
     with ``dagger_label`` (`GraspExpert.label_pose`). Steps left without an expert goal get the
-    hindsight goal when the episode succeeded."""
+    hindsight goal when the episode succeeded. ``expert=None`` (a learner without labels) is
+    never asked anything."""
+    if expert is None and (policy is None or label):
+        raise ValueError("without an expert, a policy drives and nothing is labelled")
     raw = env.unwrapped
     cfg = raw.config
     obs, _ = env.reset(seed=seed)
@@ -29,7 +32,7 @@ def rollout(env: Any, expert: GraspExpert, seed: int, rng: np.random.Generator,
     while not done:
         pose = raw.ee_pose()
         a_star = goal = None
-        if policy is None or label:
+        if expert is not None and (policy is None or label):
             goal = expert.goal_pose()
             # the expert's own a*_t reuses the goal it already chose; a learner's state may get
             # the goal-directed label instead (the expert's drives stay its own)

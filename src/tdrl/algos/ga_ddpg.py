@@ -121,6 +121,13 @@ class Config(TorchRunConfig):
     Q fitted on expert data alone rewards out-of-data actions, and λ(−Q) would follow it."""
     online: bool = True
     """Collect online episodes (false: offline BC/RL on D_expert only)."""
+    expert: bool = True
+    """false: no expert at all, to fine-tune `init_checkpoint` on objects without one: no
+    D_expert (no dataset, no pre-training), the learner drives every online episode, no DAgger
+    labels; goals come from hindsight alone (critic + aux), L_BC from `self_bc`."""
+    self_bc: bool = False
+    """BC labels from the learner's own successful episodes: a*_t = its executed a_t wherever
+    the expert gave none (the self-supervised part of expert-free fine-tuning)."""
     expert_drive_prob: float = 0.5
     """Probability that the expert (with DART noise) drives an online episode."""
     dagger: bool = True
@@ -211,7 +218,10 @@ class Config(TorchRunConfig):
                               f"--actor-aux-weight 0.25")
         if not 0.0 <= self.rho < 1.0:
             raise ConfigError(f"rho must be in [0, 1), got {self.rho}; pass --rho 0.995")
-        if self.expert_episodes < 1 and self.dataset is None:
+        if not self.expert and (self.init_checkpoint is None or self.dataset is not None):
+            raise ConfigError("expert=false fine-tunes a trained policy without expert data; "
+                              "pass --init-checkpoint CKPT and no --dataset")
+        if self.expert and self.expert_episodes < 1 and self.dataset is None:
             raise ConfigError("D_expert would be empty; pass --expert-episodes N or --dataset FILE")
         for name in ("train_split", "eval_split", "select_split"):
             if getattr(self, name) not in SPLITS:  # before hours of training, not after

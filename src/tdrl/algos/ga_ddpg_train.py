@@ -9,7 +9,9 @@ One env; every episode's reset is seeded from (seed, episode, stream).
    length updates on mixed batches; offline (online=false) the same number of updates;
 4. model selection (`select_episodes`): validation rounds on the training objects keep the
    best deployed actor; the final evaluation runs it on `eval_split`.
-Switches give the paper's ablations (benchmarks/ga_ddpg_ablations.py).
+Switches give the paper's ablations (benchmarks/ga_ddpg_ablations.py). ``expert=false``
+fine-tunes `init_checkpoint` without any expert: no phases 1–2, every episode the learner's,
+goals from hindsight, L_BC from its own successes (`self_bc`).
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ class Training:
 
     cfg: Config
     env: gym.Env
-    expert: GraspExpert
+    expert: GraspExpert | None  # None with expert=false: nothing may call it
     dart: DartNoise
     agent: GADDPG
     d_expert: GraspReplay
@@ -90,7 +92,7 @@ def setup(cfg: Config, run: Run) -> Training:
     raw = env.unwrapped
     if not hasattr(raw, "ee_pose"):
         raise UserError(f"ga_ddpg needs tdrl/PandaGrasp-v0 (an expert), not {cfg.env}; use td3")
-    expert = GraspExpert(env, cfg.expert_config())
+    expert = GraspExpert(env, cfg.expert_config()) if cfg.expert else None
     agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, resolve_device(cfg.device))
     n, gp = raw.config.num_points, raw.config.include_gripper_points
     t = Training(cfg, env, expert, DartNoise(cfg.dart_sigma, cfg.dart_push_prob), agent,
@@ -112,6 +114,8 @@ def collect_expert_data(t: Training, run: Run) -> None:
     """Phase 1: D_expert. A resume without buffers in its checkpoint (checkpoint_buffers
     false) reloads the run's own saved dataset rather than training on an empty D_expert."""
     cfg, c = t.cfg, t.counters
+    if t.expert is None:
+        return
     saved = run.dir / "expert_dataset.pt"
     dataset = (Path(cfg.dataset) if cfg.dataset is not None
                else saved if run.resume_state is not None and saved.is_file() else None)
@@ -138,7 +142,7 @@ def pretrain(t: Training, run: Run) -> None:
     """Phase 2: BC (+ aux) actor steps on D_expert, the critic (TD + aux) joining for the last
     pretrain_critic_updates (all of them if None); then a checkpoint."""
     cfg, c = t.cfg, t.counters
-    if c["pretrain_done"] >= cfg.pretrain_updates:
+    if c["pretrain_done"] >= cfg.pretrain_updates or len(t.d_expert) == 0:  # expert=false
         return
     bar = Progress(cfg.pretrain_updates, "pretrain", initial=c["pretrain_done"],
                    enabled=run.progress_enabled)
@@ -162,11 +166,14 @@ def online_episode(t: Training, stats: dict[str, list[float]]) -> int:
     """One phase-3 episode into D_online, driven by the expert (DART) or by μ_θ (DAgger
     labels); appends its return, length and success to `stats`; returns its length."""
     cfg = t.cfg
-    expert_drives = t.rng.random() < cfg.expert_drive_prob
+    expert_drives = t.expert is not None and t.rng.random() < cfg.expert_drive_prob
     i = t.counters["online_episodes"]
     policy = None if expert_drives else t.agent.policy(cfg.action_noise if cfg.use_rl else 0.0)
     ep = rollout(t.env, t.expert, episode_seed(cfg.seed, i, 0), t.rng, policy, t.dart,
-                 cfg.dagger, cfg.hindsight, cfg.dagger_label)
+                 cfg.dagger and t.expert is not None, cfg.hindsight, cfg.dagger_label)
+    if cfg.self_bc and ep.success and not expert_drives:  # its own success as a demonstration
+        ep.expert_act = [a if a is not None else act for a, act in zip(ep.expert_act, ep.act,
+                                                                        strict=True)]
     t.d_online.add_episode(ep)
     t.counters["online_episodes"] += 1
     stats["train/episode_return"].append(sum(ep.rew))
