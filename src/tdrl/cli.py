@@ -21,6 +21,7 @@ EXAMPLES = """examples:
   tdrl train q_iteration --env tdrl/GridWorld-v0 --gamma 0.9
   tdrl train q_learning --env FrozenLake-v1 --env-kwargs is_slippery=true --total-steps 200000
   tdrl train --resume runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000
+  tdrl train sac --env Pendulum-v1 --seeds 0-7 --run-dir runs/sac-seeds
   tdrl eval runs/q_learning-tdrl-GridWorld-v0-s0-20261214-120000 --episodes 20 --json
   tdrl plot runs/q_learning-* --out curves.png
   tdrl export runs/dqn-CartPole-v1-s0-20261214-120000 --format onnx --out policy.onnx
@@ -54,6 +55,8 @@ def _train_parser(algo: str | None, defaults: dict[str, Any] | None, cls: type |
     p.add_argument("--no-preset", action="store_true", help="ignore configs/<algo>/<env>.yaml")
     p.add_argument("--run-dir", type=Path, help="where to write the run (default: runs/...)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    p.add_argument("--seeds", metavar="LIST", help="train these seeds (e.g. 0-7 or 0,3,5) in one "
+                   "process, networks stacked (sac, td3); each writes RUN_DIR/seed_<k>/")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--track", choices=["none", "wandb"], default="none",
                    help="also log to Weights & Biases (offline unless WANDB_MODE=online; "
@@ -76,6 +79,7 @@ def _split_known(parser: Parser, argv: list[str]) -> argparse.Namespace:
 
 def cmd_train(argv: list[str]) -> int:
     from tdrl.api import resolve_config, train
+    from tdrl.multiseed import is_group_dir, read_group, seed_dir
     from tdrl.registry import ALGOS, get_algo
     from tdrl.run import read_run_config
 
@@ -83,8 +87,11 @@ def cmd_train(argv: list[str]) -> int:
     # must not get the chance to take a flag's value ("--total-steps 500") for the positional
     algo = argv[0] if argv and not argv[0].startswith("-") else None
     first, _ = _train_parser(None, None, None).parse_known_args(argv[1:] if algo else argv)
+    # a group of seeds (`--seeds`) keeps its config in its seeds' run dirs
+    group = first.resume is not None and is_group_dir(first.resume)
+    resume_dir = seed_dir(first.resume, read_group(first.resume)[1][0]) if group else first.resume
     if algo is None and first.resume is not None:
-        algo = read_run_config(first.resume)[0]
+        algo = read_run_config(resume_dir)[0]
     if algo is None:
         if first.help:
             _train_parser(None, None, None).print_help()
@@ -95,7 +102,7 @@ def cmd_train(argv: list[str]) -> int:
     env_flag = next((argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--env"), None)
     env_flag = env_flag or next((a.split("=", 1)[1] for a in argv if a.startswith("--env=")), None)
     if first.resume is not None:
-        defaults = read_run_config(first.resume)[1]
+        defaults = read_run_config(resume_dir)[1]
     else:
         notes: list[str] = []
         defaults = to_dict(resolve_config(algo, env_flag, first.config,
@@ -106,6 +113,8 @@ def cmd_train(argv: list[str]) -> int:
         parser.print_help()
         return 0
     overrides = {k: getattr(ns, k) for k in field_types(cls) if hasattr(ns, k)}
+    if group or ns.seeds is not None:
+        return _train_seeds(algo, argv, ns, overrides)
     if ns.resume is not None:
         result = train(algo, resume=ns.resume, progress=not ns.quiet, track=ns.track,
                        **overrides)
@@ -115,6 +124,34 @@ def cmd_train(argv: list[str]) -> int:
                        use_preset=not ns.no_preset, track=ns.track, **overrides)
     print(f"done: {_fmt(result.summary)}")
     print(f"results in {result.run_dir}  (tensorboard --logdir {result.run_dir.parent})")
+    return 0
+
+
+def _train_seeds(algo: str, argv: list[str], ns: argparse.Namespace,
+                 overrides: dict[str, Any]) -> int:
+    """`tdrl train ALGO --seeds LIST` and `tdrl train --resume GROUP_DIR`."""
+    from tdrl.multiseed import parse_seeds, resume_seeds, train_seeds
+
+    if any(a == "--seed" or a.startswith("--seed=") for a in argv):
+        raise UserError("pass either --seed N (one run) or --seeds LIST (a group), not both")
+    if ns.track != "none":
+        raise UserError("--track is for one run; drop it with --seeds (each seed's metrics.csv "
+                        "and TensorBoard events are in its run dir)")
+    overrides.pop("seed", None)
+    if ns.resume is not None:
+        if ns.seeds is not None:
+            raise UserError(f"--resume {ns.resume} continues the group's own seeds; drop --seeds")
+        results = resume_seeds(ns.resume, progress=not ns.quiet, **overrides)
+        group_dir = ns.resume
+    else:
+        seeds = parse_seeds(ns.seeds)
+        env = overrides.pop("env", None)
+        results = train_seeds(algo, env, seeds, config=ns.config, run_dir=ns.run_dir,
+                              progress=not ns.quiet, use_preset=not ns.no_preset, **overrides)
+        group_dir = results[0].run_dir.parent
+    for result in results:
+        print(f"seed {result.config.seed}: {_fmt(result.summary)}")
+    print(f"results in {group_dir}/seed_<k>  (tensorboard --logdir {group_dir})")
     return 0
 
 

@@ -18,8 +18,9 @@ finite where tanh saturates (1 − tanh² u underflows to 0 in float32 for |u| �
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -31,11 +32,15 @@ from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.fast import adam, descend, maybe_compile
+from tdrl.loops import multiseed
 from tdrl.loops.actor_critic import learner_state, train_actor_critic
 from tdrl.loops.offpolicy import tensor_policy
 from tdrl.nets import (
     QEnsemble,
+    StackedLinear,
+    StackedMLP,
     StackedNets,
+    StackedQEnsemble,
     frozen_copy,
     linear,
     mlp,
@@ -119,6 +124,22 @@ class SquashedGaussianActor(nn.Module):
 
     def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
         """tanh(μ_θ(s)): the deterministic action used for evaluation."""
+        return torch.tanh(self.gaussian(obs)[0])
+
+
+class StackedSquashedGaussianActor(nn.Module):
+    """K seeds' π_θ as one module (`SquashedGaussianActor`'s names, a leading seed dimension on
+    every parameter): (K, B, |S|) → μ_θ, log σ_θ: (K, B, |A|) each."""
+
+    def __init__(self, actors: Sequence[SquashedGaussianActor]):
+        super().__init__()
+        self.trunk = StackedMLP([a.trunk for a in actors])
+        self.head = StackedLinear([a.head for a in actors])
+
+    def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return gaussian_params(self.head(self.trunk(obs)))
+
+    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.gaussian(obs)[0])
 
 
@@ -264,6 +285,22 @@ class SAC:
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
     return train_actor_critic(cfg, run, lambda spaces, device: SAC(cfg, spaces, device))
+
+
+def stack_seeds(learners: Sequence[SAC], spaces: Spaces,
+                randn_like: Callable[[torch.Tensor], torch.Tensor]) -> SAC:
+    """One SAC over K seeds' agents (`tdrl.loops.multiseed`), their networks and log α stacked."""
+    nets = StackedNets(StackedSquashedGaussianActor([a.actor for a in learners]),
+                       StackedQEnsemble([a.critic for a in learners]),
+                       torch.stack([a.log_alpha.detach() for a in learners]), randn_like)
+    return SAC(learners[0].cfg, spaces, learners[0].log_alpha.device, stacked=nets)
+
+
+def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) -> list[dict[str, Any]]:
+    """`tdrl train sac --seeds 0-7`: the seeds in one process, networks stacked."""
+    return multiseed.train_seeds(cfgs, runs, group_dir,
+                                 lambda cfg: lambda spaces, device: SAC(cfg, spaces, device),
+                                 stack_seeds, cfgs[0].update_every)
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:

@@ -14,8 +14,9 @@ Actions live in [-1, 1]; noise scales σ, σ̃ and c are in units of half the ac
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -25,9 +26,18 @@ from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.fast import adam, descend, maybe_compile
+from tdrl.loops import multiseed
 from tdrl.loops.actor_critic import learner_state, train_actor_critic
 from tdrl.loops.offpolicy import tensor_policy
-from tdrl.nets import QEnsemble, StackedNets, deterministic_actor, frozen_copy, polyak_update
+from tdrl.nets import (
+    QEnsemble,
+    StackedMLP,
+    StackedNets,
+    StackedQEnsemble,
+    deterministic_actor,
+    frozen_copy,
+    polyak_update,
+)
 from tdrl.replay import Batch
 from tdrl.run import Run
 
@@ -179,6 +189,22 @@ class TD3:
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
     return train_actor_critic(cfg, run, lambda spaces, device: TD3(cfg, spaces, device))
+
+
+def stack_seeds(learners: Sequence[TD3], spaces: Spaces,
+                randn_like: Callable[[torch.Tensor], torch.Tensor]) -> TD3:
+    """One TD3 over K seeds' agents (`tdrl.loops.multiseed`), their networks stacked."""
+    nets = StackedNets(StackedMLP([a.actor for a in learners]),
+                       StackedQEnsemble([a.critic for a in learners]), None, randn_like)
+    device = next(learners[0].actor.parameters()).device
+    return TD3(learners[0].cfg, spaces, device, stacked=nets)
+
+
+def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) -> list[dict[str, Any]]:
+    """`tdrl train td3 --seeds 0-7`: the seeds in one process, networks stacked."""
+    return multiseed.train_seeds(cfgs, runs, group_dir,
+                                 lambda cfg: lambda spaces, device: TD3(cfg, spaces, device),
+                                 stack_seeds, cfgs[0].update_every)
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:

@@ -29,6 +29,7 @@ from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces
 from tdrl.envs.vector import finished_episodes, game_continues, make_vec_env, real_next_obs
 from tdrl.evaluation import Policy, episode_seed
+from tdrl.policy import TrainedPolicy
 from tdrl.run import (
     EpisodeStats,
     Every,
@@ -98,15 +99,11 @@ def train_offpolicy(cfg: OffPolicyConfig, run: Run, make_agent: AgentFactory,
 
 
 def tensor_policy(actor_fn: Callable[[torch.Tensor], torch.Tensor], spaces: Spaces,
-                  device: torch.device | str = "cpu") -> Policy:
-    """One observation in, one env action out, deterministic (for evaluation and `tdrl eval`)."""
-
-    @torch.inference_mode()
-    def policy(obs: Any) -> np.ndarray:
-        s = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1), device=device)
-        return spaces.to_env(actor_fn(s)[0].cpu().numpy())
-
-    return policy
+                  device: torch.device | str = "cpu",
+                  sample: Callable[[torch.Tensor], torch.Tensor] | None = None) -> TrainedPolicy:
+    """A DDPG / TD3 / SAC actor as a policy: observations (one or a batch) in, env actions out,
+    deterministic; `sample` (normalised actions too) is what deterministic=False draws."""
+    return TrainedPolicy(spaces, actor_fn, sample, spaces.to_env, device=device)
 
 
 def game_scores(infos: dict[str, Any]) -> list[float]:
@@ -188,10 +185,11 @@ class _Loop:
             return self.agent.random_actions(self.cfg.num_envs, self.rng)
         return self.agent.explore(obs, self.step, self.rng)
 
-    def env_step(self, obs: np.ndarray) -> np.ndarray:
-        """Lines 4–8 for all envs; returns the next observation (a single env is reset here,
-        seeded, where its episode ended)."""
-        act = self.act(obs)
+    def env_step(self, obs: np.ndarray, act: np.ndarray | None = None) -> np.ndarray:
+        """Lines 4–8 for all envs, with `act` where the caller chose the actions (many seeds
+        act in one batched call: `tdrl.loops.multiseed`); returns the next observation (a
+        single env is reset here, seeded, where its episode ended)."""
+        act = self.act(obs) if act is None else act
         if act.dtype.kind == "f" and not np.isfinite(act).all():  # a diverged actor, not the env
             raise non_finite(self.step, "the policy's action", "parameters", self.run_.dir)
         # lines 5–7: execute, observe, store; s' is the true final obs where an episode ended,
@@ -214,15 +212,22 @@ class _Loop:
         self.episode += int(np.sum(terminated | truncated))
         return next_obs
 
-    def learn(self, prev: int) -> None:
-        """Lines 9–16: "if it's time to update", the gradient steps the agent says are due."""
+    def updates_due(self, prev: int) -> int:
+        """Line 9: "if it's time to update", how many gradient steps the agent says are due."""
         if self.step < self.learn_from or not self.every_update.due(prev, self.step):
-            return
-        due = self.agent.updates_due(self.step, prev, self.n_updates)
+            return 0
+        return self.agent.updates_due(self.step, prev, self.n_updates)
+
+    def learned(self, metrics: dict[str, torch.Tensor], n: int) -> None:
+        # keeps the latest value of every metric (TD3's loss/pi is only on delayed steps)
+        self.metrics.update(metrics)
+        self.n_updates += n
+
+    def learn(self, prev: int) -> None:
+        """Lines 9–16: the gradient steps that are due now."""
+        due = self.updates_due(prev)
         if due > 0:
-            # keeps the latest value of every metric (TD3's loss/pi is only on delayed steps)
-            self.metrics.update(self.agent.update(due, self.step, self.n_updates))
-            self.n_updates += due
+            self.learned(self.agent.update(due, self.step, self.n_updates), due)
 
     def log(self) -> None:
         out: dict[str, Any] = {k: v for k, v in self.metrics.items() if k != "td_abs"}
@@ -237,35 +242,49 @@ class _Loop:
         return self.run_.evaluate(self.step, self.agent.policy(), self.make_eval_env,
                                   self.cfg.eval_episodes, self.cfg.seed, best)
 
-    def run(self) -> dict[str, Any]:
-        cfg, run = self.cfg, self.run_
+    def start(self, desc: str | None = None) -> np.ndarray:
+        """The first observation (the env as the checkpoint left it, or a seeded reset); starts
+        the progress display and the clocks."""
         obs = self.restore_env() if self.episode_actions else self.reset()
-        progress = run.progress(cfg.total_steps, run.algo)
-        t0, cpu0, step0 = time.perf_counter(), time.process_time(), self.step
-        while self.step < cfg.total_steps:
+        self.progress = self.run_.progress(self.cfg.total_steps, desc or self.run_.algo)
+        self.t0, self.cpu0, self.step0 = time.perf_counter(), time.process_time(), self.step
+        return obs
+
+    def after_step(self, prev: int) -> None:
+        """Log, evaluate and checkpoint where (prev, step] crosses their schedules."""
+        if self.every_log.due(prev, self.step):
+            self.log()
+        # the last step is evaluated once, after the loop
+        if self.every_eval.due(prev, self.step) and self.step < self.cfg.total_steps:
+            self.evaluate()
+        if self.every_ckpt.due(prev, self.step):
+            self.run_.save_checkpoint(self.step, self.state())
+        self.progress.update(self.step, ret=self.run_.last_logged.get("train/episode_return",
+                                                                      float("nan")))
+
+    def run(self) -> dict[str, Any]:
+        obs = self.start()
+        while self.step < self.cfg.total_steps:
             prev = self.step
             obs = self.env_step(obs)
-            self.step += cfg.num_envs
+            self.step += self.cfg.num_envs
             self.learn(prev)
-            if self.every_log.due(prev, self.step):
-                self.log()
-            # the last step is evaluated once, after the loop
-            if self.every_eval.due(prev, self.step) and self.step < cfg.total_steps:
-                self.evaluate()
-            if self.every_ckpt.due(prev, self.step):
-                run.save_checkpoint(self.step, self.state())
-            progress.update(self.step, ret=run.last_logged.get("train/episode_return",
-                                                               float("nan")))
-            run.check_stop(self.step, self.state)  # SIGINT / SIGTERM: checkpoint, then stop
-        progress.close()
+            self.after_step(prev)
+            self.run_.check_stop(self.step, self.state)  # SIGINT / SIGTERM: checkpoint, stop
+        return self.finish()
+
+    def finish(self) -> dict[str, Any]:
+        """The final checkpoint and evaluation; the run's summary."""
+        cfg, run = self.cfg, self.run_
+        self.progress.close()
         self.envs.close()
         run.save_checkpoint(self.step, self.state())
-        steps = self.step - step0
+        steps = self.step - self.step0
         summary: dict[str, Any] = {
             "steps": self.step, "episodes": self.episode, "updates": self.n_updates,
-            "sps": steps / max(time.perf_counter() - t0, 1e-9),
+            "sps": steps / max(time.perf_counter() - self.t0, 1e-9),
             # per second of this process's CPU time: what other jobs on the machine barely move
-            "cpu_sps": steps / max(time.process_time() - cpu0, 1e-9)}
+            "cpu_sps": steps / max(time.process_time() - self.cpu0, 1e-9)}
         if cfg.eval_episodes:
             summary |= self.evaluate()
         return summary | run.best_summary()

@@ -1,0 +1,238 @@
+"""Many seeds in one process: K independent SAC or TD3 agents whose parameters are stacked along a
+leading seed dimension, so that each layer of all K networks is one batched product
+(`tdrl.nets.StackedLinear`, `StackedQEnsemble`) instead of K small ones.
+
+What stays per seed, as in a single-seed run: its env (reset from (seed, episode)), its replay
+buffer D (sampled by its own generator), its NumPy generator (the uniform actions before learning
+starts), one torch.Generator for every ξ / ε it draws (exploration, target smoothing, the
+reparameterisation) and its run dir: metrics, evaluations, best.pt and checkpoints in the
+single-seed format, so `tdrl eval DIR/seed_<k>` evaluates it like any run.
+
+What is shared is the gradient step. Each loss is one value per seed and their sum is descended;
+the seeds share no parameter, so each seed gets its own gradient, and Adam and Polyak averaging
+are elementwise, so one optimiser over stacked tensors is K independent ones. A seed's numbers
+therefore do not depend on which seeds share the process, up to the rounding of the batched
+kernels (tests/test_multiseed.py). The math is the algorithm's own `update`, run on stacked
+tensors; nothing of it is written here.
+
+A seed starts from the networks of the single-seed run with the same seed (built right after
+seeding, as there); its noise draws differ from that run's, which uses torch's global generator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from tdrl.config import ActorCriticConfig
+from tdrl.envs.spaces import Spaces
+from tdrl.errors import CheckpointError, ConfigError
+from tdrl.evaluation import Policy
+from tdrl.loops.actor_critic import ActorCriticAgent, Learner, LearnerFactory
+from tdrl.loops.offpolicy import _Loop
+from tdrl.replay import Batch
+from tdrl.run import Interrupted, Run
+from tdrl.utils import flush_denormals, matmul_precision
+
+# K learners in, one learner over their stacked networks out (`sac.stack_seeds`, `td3.stack_seeds`)
+StackFn = Callable[[Sequence[Any], Spaces, Callable[[torch.Tensor], torch.Tensor]], Learner]
+
+# Adam's step count: the seeds step together, so it is one value, not one per seed
+SHARED_KEYS = ("step",)
+
+
+class SeedNoise:
+    """N(0, I) noise shaped like a (K, ...) tensor, seed k's slice drawn from seed k's own
+    generator: the draws of one seed never depend on the other seeds in the process."""
+
+    def __init__(self, generators: Sequence[torch.Generator]):
+        self.generators = list(generators)
+
+    def __call__(self, like: torch.Tensor) -> torch.Tensor:
+        draws = [torch.randn(like.shape[1:], generator=g, dtype=like.dtype)
+                 for g in self.generators]
+        return torch.stack(draws).to(like.device)
+
+
+def unstack_state(state: Any, k: int) -> Any:
+    """Seed k's part of a stacked learner's state dict: every tensor indexed by k (Adam's shared
+    step count copied), everything else as it is."""
+    if isinstance(state, torch.Tensor):
+        return state[k].clone()
+    if isinstance(state, dict):
+        return {key: value.clone() if key in SHARED_KEYS and isinstance(value, torch.Tensor)
+                else unstack_state(value, k) for key, value in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(unstack_state(v, k) for v in state)
+    return state
+
+
+def stack_states(states: Sequence[Any], path: str = "") -> Any:
+    """The inverse of `unstack_state`: K seeds' state dicts as one stacked state dict. What the
+    seeds share (Adam's step count, counters, hyper-parameters) must agree."""
+    first = states[0]
+    if isinstance(first, dict):
+        return {key: _shared(states, key, f"{path}/{key}") if key in SHARED_KEYS
+                else stack_states([s[key] for s in states], f"{path}/{key}") for key in first}
+    if isinstance(first, torch.Tensor):
+        return torch.stack(list(states))
+    if isinstance(first, (list, tuple)):
+        return type(first)(stack_states([s[i] for s in states], f"{path}[{i}]")
+                           for i in range(len(first)))
+    if any(s != first for s in states):
+        raise CheckpointError(f"the seeds' checkpoints disagree on {path or 'their state'} "
+                              f"({[s for s in states]}); resume the group from checkpoints "
+                              f"of one step")
+    return first
+
+
+def _shared(states: Sequence[Any], key: str, path: str) -> Any:
+    values = [s[key] for s in states]
+    if any(not torch.equal(torch.as_tensor(v), torch.as_tensor(values[0])) for v in values):
+        raise CheckpointError(f"the seeds' checkpoints disagree on {path}; resume the group "
+                              f"from checkpoints of one step")
+    return values[0]
+
+
+class SeedGroup:
+    """K seeds' agents: each its own `ActorCriticAgent` (spaces, D, the learner it started
+    from), one stacked learner doing the math for all of them."""
+
+    def __init__(self, algo: str, make_learner: Callable[[ActorCriticConfig], LearnerFactory],
+                 stack: StackFn):
+        self.algo, self.make_learner, self.stack = algo, make_learner, stack
+        self.agents: list[SeedAgent] = []
+        self.learner: Any = None
+
+    def agent_factory(self, cfg: ActorCriticConfig
+                      ) -> Callable[[gym.vector.VectorEnv, torch.device], SeedAgent]:
+        """What the off-policy loop of one seed calls to make its agent (right after seeding
+        torch, so the seed's networks start as its single-seed run's)."""
+
+        def make(envs: gym.vector.VectorEnv, device: torch.device) -> SeedAgent:
+            base = ActorCriticAgent(cfg, self.algo, envs, device, self.make_learner(cfg))
+            agent = SeedAgent(self, len(self.agents), base,
+                              torch.Generator().manual_seed(cfg.seed))
+            self.agents.append(agent)
+            return agent
+
+        return make
+
+    def build(self) -> None:
+        """Stack the seeds' learners (as created, or as their checkpoints restored them)."""
+        bases = [a.base for a in self.agents]
+        self.cfg, self.device, self.precision = bases[0].cfg, bases[0].device, bases[0].precision
+        learners: list[Any] = [b.learner for b in bases]
+        self.learner = self.stack(learners, bases[0].spaces,
+                                  SeedNoise([a.generator for a in self.agents]))
+        # targets, optimiser moments and counters too (the networks are stacked already)
+        self.learner.load_state_dict(stack_states([lrn.state_dict() for lrn in learners]))
+
+    def explore(self, obs: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Line 4 for every seed in one batched call: obs k is seed k's (1, |S|)."""
+        with torch.inference_mode():
+            s = torch.as_tensor(np.stack(obs), dtype=torch.float32, device=self.device)
+            act = self.learner.explore(s.reshape(len(obs), 1, -1)).cpu().numpy()  # (K, 1, |A|)
+        return list(act)
+
+    def update(self, n: int) -> list[dict[str, torch.Tensor]]:
+        """Lines 11–15, n times, for every seed at once; returns each seed's metrics."""
+        info: dict[str, torch.Tensor] = {}
+        with matmul_precision(self.precision):
+            for _ in range(n):
+                batches = [a.base.buffer.sample(self.cfg.batch_size) for a in self.agents]
+                batch = Batch(*(torch.stack(column) for column in zip(*batches, strict=True)))
+                info.update(self.learner.update(batch))
+        return [{key: value[k] for key, value in info.items()} for k in range(len(self.agents))]
+
+    def sync(self, k: int) -> None:
+        """Seed k's own learner ← its slice of the stacked one (for its policy and checkpoint)."""
+        self.agents[k].base.learner.load_state_dict(unstack_state(self.learner.state_dict(), k))
+
+
+class SeedAgent:
+    """Seed k of a `SeedGroup`, as the off-policy loop drives it: its own D, actions, policy
+    and checkpoints (the single-seed format plus its noise generator); the group acts and
+    learns for all seeds at once (`train_seeds`)."""
+
+    def __init__(self, group: SeedGroup, k: int, base: ActorCriticAgent,
+                 generator: torch.Generator):
+        self.group, self.k, self.base, self.generator = group, k, base, generator
+
+    def random_actions(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return self.base.random_actions(n, rng)
+
+    def explore(self, obs: np.ndarray, step: int, rng: np.random.Generator) -> np.ndarray:
+        raise NotImplementedError("the group acts for all its seeds at once: SeedGroup.explore")
+
+    def to_env(self, act: np.ndarray) -> np.ndarray:
+        return self.base.to_env(act)
+
+    def store(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
+              terminated: np.ndarray, truncated: np.ndarray, reset_obs: np.ndarray) -> None:
+        self.base.store(obs, act, rew, next_obs, terminated, truncated, reset_obs)
+
+    def episode_reset(self, obs: np.ndarray) -> None:
+        self.base.episode_reset(obs)
+
+    def updates_due(self, step: int, prev: int, n_updates: int) -> int:
+        return self.base.updates_due(step, prev, n_updates)
+
+    def update(self, n: int, step: int, n_updates: int) -> dict[str, torch.Tensor]:
+        raise NotImplementedError("the group learns for all its seeds at once: SeedGroup.update")
+
+    def policy(self) -> Policy:
+        self.group.sync(self.k)
+        return self.base.policy()  # the single-seed actor: what `tdrl eval` will run
+
+    def state_dict(self, with_buffer: bool) -> dict[str, Any]:
+        self.group.sync(self.k)
+        return self.base.state_dict(with_buffer) | {"noise": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.base.load_state_dict(state)  # the group stacks it in `build`
+        self.generator.set_state(state["noise"])
+
+
+def train_seeds(cfgs: Sequence[ActorCriticConfig], runs: Sequence[Run], group_dir: Path,
+                make_learner: Callable[[ActorCriticConfig], LearnerFactory], stack: StackFn,
+                update_every: int = 1) -> list[dict[str, Any]]:
+    """The off-policy loop for K seeds of one config in lockstep; returns each seed's summary."""
+    if any(cfg.num_envs != 1 for cfg in cfgs):
+        raise ConfigError("--seeds gives each seed one env; drop --num-envs")
+    with flush_denormals():
+        group = SeedGroup(runs[0].algo, make_learner, stack)
+        loops = [_Loop(cfg, run, group.agent_factory(cfg), None, None, update_every)
+                 for cfg, run in zip(cfgs, runs, strict=True)]
+        if len({loop.step for loop in loops}) != 1:
+            raise CheckpointError(f"the seeds of {group_dir} resume from different steps "
+                                  f"({', '.join(str(loop.step) for loop in loops)})")
+        group.build()
+        obs = [loop.start(f"{runs[0].algo} ×{len(loops)}") for loop in loops]
+        lead = loops[0]  # every seed has the same schedule: the first one's decides
+        while lead.step < lead.cfg.total_steps:
+            prev = lead.step
+            acts: Sequence[np.ndarray | None] = (
+                group.explore(obs) if prev >= lead.cfg.learning_starts else [None] * len(loops))
+            obs = [loop.env_step(o, a) for loop, o, a in zip(loops, obs, acts, strict=True)]
+            for loop in loops:
+                loop.step += 1
+            due = lead.updates_due(prev)
+            if due > 0:
+                for loop, metrics in zip(loops, group.update(due), strict=True):
+                    loop.learned(metrics, due)
+            for loop in loops:
+                loop.after_step(prev)
+            stopping = next((loop.run_ for loop in loops if loop.run_.stop_requested), None)
+            if stopping is not None:  # SIGINT / SIGTERM: every seed checkpoints, then stop
+                for loop in loops:
+                    loop.run_.save_checkpoint(loop.step, loop.state())
+                signum = stopping.signals.received or 2
+                raise Interrupted(f"signal {signum} at step {lead.step}: saved every seed; "
+                                  f"continue with: tdrl train --resume {group_dir}", signum)
+        return [loop.finish() for loop in loops]

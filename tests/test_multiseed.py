@@ -1,0 +1,133 @@
+"""Many seeds in one process (`tdrl train ALGO --seeds`): a seed's numbers do not depend on which
+seeds share the process, each seed's run dir evaluates like any run, a group resumes exactly."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+import tdrl
+from tdrl import checkpoint
+from tdrl.cli import main
+from tdrl.multiseed import resume_seeds, train_seeds
+
+TINY: dict[str, Any] = {"actor_hidden": (32, 32), "critic_hidden": (32, 32), "batch_size": 32,
+                        "learning_starts": 100, "buffer_size": 10_000, "log_every": 100,
+                        "eval_episodes": 1, "checkpoint_every": 0}
+NETS = ("actor", "critic", "critic_targ")
+# A seed trained alone and inside a group runs the same arithmetic through batched products of
+# another batch count, which may round differently by an ulp (≈ 6e-8 at these magnitudes);
+# after 300 updates the parameters were seen to differ by ≤ 2e-7. A seed that reads another's
+# data, noise or gradient moves by Adam-sized steps (≈ lr = 1e-3 per update) instead.
+ATOL = 1e-5
+
+
+def _group(algo: str, seeds: tuple[int, ...], run_dir: Path, **kw: Any) -> list[tdrl.TrainResult]:
+    return train_seeds(algo, "Pendulum-v1", seeds, run_dir=run_dir, progress=False,
+                       verbose=False, **{**TINY, **kw})
+
+
+def _learner(run_dir: Path) -> dict[str, Any]:
+    payload = checkpoint.load(checkpoint.latest_checkpoint(run_dir / "checkpoints"))
+    return payload["state"]["agent"]
+
+
+def _rows(run_dir: Path) -> dict[int, dict[str, str]]:
+    with (run_dir / "metrics.csv").open() as f:
+        return {int(r["step"]): r for r in csv.DictReader(f)}
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_seed_does_not_depend_on_the_other_seeds(algo: str, tmp_path: Path) -> None:
+    alone = _group(algo, (3,), tmp_path / "alone", total_steps=400)[0]
+    among = _group(algo, (0, 3, 5), tmp_path / "among", total_steps=400)
+    assert [r.config.seed for r in among] == [0, 3, 5]
+    a, b = _learner(alone.run_dir), _learner(among[1].run_dir)
+    for key in NETS:
+        for name, t in a["learner"][key].items():
+            torch.testing.assert_close(b["learner"][key][name], t, atol=ATOL, rtol=0,
+                                       msg=f"{key}.{name}")
+    # same env, same actions up to the rounding of the actor's products, which Pendulum's
+    # dynamics amplify over an episode (seen: ≤ 2e-5 on velocities up to 8); another seed's
+    # actions would give a different trajectory altogether
+    torch.testing.assert_close(b["buffer"]["obs"], a["buffer"]["obs"], atol=1e-3, rtol=0)
+    assert alone.summary["eval_return_mean"] == pytest.approx(among[1].summary["eval_return_mean"],
+                                                              rel=1e-4)
+    rows_a, rows_b = _rows(alone.run_dir), _rows(among[1].run_dir)
+    assert rows_a.keys() == rows_b.keys()
+    for step in rows_a:
+        for col in ("loss/q", "loss/pi", "train/episode_return"):
+            if rows_a[step].get(col):
+                assert float(rows_b[step][col]) == pytest.approx(float(rows_a[step][col]),
+                                                                 rel=1e-3, abs=1e-4), (step, col)
+    # the seeds of the group did train different agents (the comparison above is not vacuous)
+    c = _learner(among[0].run_dir)
+    w = "trunk.0.weight" if algo == "sac" else "0.weight"
+    assert (c["learner"]["actor"][w] - b["learner"]["actor"][w]).abs().max() > 1e-2
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_seed_starts_as_its_single_seed_run(algo: str, tmp_path: Path) -> None:
+    # no update (learning_starts > total_steps): the networks are the initial ones and D holds
+    # the uniform actions; both must be the single-seed run's, bit for bit
+    kw = {**TINY, "learning_starts": 1_000, "eval_episodes": 0}
+    single = tdrl.train(algo, "Pendulum-v1", seed=5, total_steps=250, run_dir=tmp_path / "one",
+                        progress=False, verbose=False, **kw)
+    group = train_seeds(algo, "Pendulum-v1", (2, 5), total_steps=250, run_dir=tmp_path / "g",
+                        progress=False, verbose=False, **kw)
+    a, b = _learner(single.run_dir), _learner(group[1].run_dir)
+    for key in NETS:
+        for name, t in a["learner"][key].items():
+            assert torch.equal(t, b["learner"][key][name]), (key, name)
+    for key in ("obs", "act", "rew", "next_obs"):
+        assert torch.equal(a["buffer"][key], b["buffer"][key]), key
+
+
+def test_seed_run_dir_evaluates_like_any_run(tmp_path: Path) -> None:
+    results = _group("sac", (1, 2), tmp_path / "g", total_steps=300)
+    for result in results:
+        assert (result.run_dir / "config.yaml").is_file()
+        assert result.run_dir == tmp_path / "g" / f"seed_{result.config.seed}"
+        out = tdrl.evaluate(result.run_dir, episodes=1)
+        assert out["algo"] == "sac" and out["seed"] == result.config.seed
+        # the deterministic policy the group evaluated is the one its checkpoint holds
+        assert out["return_mean"] == pytest.approx(result.summary["eval_return_mean"], abs=1e-6)
+    assert main(["eval", str(results[0].run_dir), "--episodes", "1", "--json"]) == 0
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_resumed_group_equals_uninterrupted(algo: str, tmp_path: Path) -> None:
+    kw = {"eval_episodes": 0, "checkpoint_every": 160}
+    full = _group(algo, (0, 3), tmp_path / "full", total_steps=480, **kw)
+    _group(algo, (0, 3), tmp_path / "part", total_steps=300, **kw)  # stops mid-episode
+    resumed = resume_seeds(tmp_path / "part", total_steps=480, progress=False, verbose=False)
+    for a_run, b_run in zip(full, resumed, strict=True):
+        a, b = _learner(a_run.run_dir), _learner(b_run.run_dir)
+        for key in NETS:
+            for name, t in a["learner"][key].items():
+                assert torch.equal(t, b["learner"][key][name]), (key, name)
+        assert torch.equal(a["buffer"]["obs"], b["buffer"]["obs"])
+        assert torch.equal(a["noise"], b["noise"])  # the seed's ξ / ε generator
+        rows_a, rows_b = _rows(a_run.run_dir), _rows(b_run.run_dir)
+        assert rows_a.keys() == rows_b.keys()
+        for step in rows_a:
+            for col in ("loss/q", "train/episode_return"):
+                assert rows_a[step].get(col) == rows_b[step].get(col), (step, col)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["sac", "--seeds", "3-1"], "--seeds takes a range"),
+    (["sac", "--seeds", "x"], "--seeds takes a range"),
+    (["dqn", "--env", "CartPole-v1", "--seeds", "0-1"], "train dqn one seed at a time"),
+    (["sac", "--seed", "1", "--seeds", "0-1"], "either --seed N"),
+])
+def test_bad_seeds_are_one_line_and_exit_2(args: list[str], words: str, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", *args, "--run-dir", str(tmp_path / "g")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+    assert not (tmp_path / "g").exists()
