@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from tdrl.encoders import DictEncoder
+from tdrl.envs.dict_obs import ObsKey
 from tdrl.envs.spaces import Spaces
 from tdrl.errors import UserError
 from tdrl.fast import inference_forward
@@ -108,9 +110,11 @@ class GaussianPolicy(nn.Module):
     """π_θ(a|s) = N(μ_θ(s), diag σ²) with a state-independent, learned log σ (Box actions)."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
-                 activation: str = "tanh", log_std_init: float = 0.0):
+                 activation: str = "tanh", log_std_init: float = 0.0,
+                 mu_net: nn.Module | None = None):
         super().__init__()
-        self.mu_net = mlp([obs_dim, *hidden, act_dim], ACTIVATIONS[activation])
+        self.mu_net = mu_net if mu_net is not None else mlp([obs_dim, *hidden, act_dim],
+                                                            ACTIVATIONS[activation])
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -173,12 +177,26 @@ def is_image(info: Spaces) -> bool:
     return len(info.obs_shape) == 3
 
 
+def dict_network(keys: tuple[ObsKey, ...], hidden: tuple[int, ...], activation: str,
+                 out: int) -> nn.Sequential:
+    """A packed Dict observation's `DictEncoder` (a CNN per image key), then an MLP."""
+    encoder = DictEncoder(keys)
+    return nn.Sequential(encoder, mlp([encoder.out_dim, *hidden, out], ACTIVATIONS[activation]))
+
+
 def make_policy(info: Spaces, hidden: tuple[int, ...], activation: str,
                 log_std_init: float = 0.0, ortho_init: bool = True) -> nn.Module:
-    """π_θ for the env's spaces: an MLP over vectors (`hidden`, `activation`) or the Nature CNN
-    over (stack, H, W) images (Discrete actions)."""
+    """π_θ for the env's spaces: an MLP over vectors (`hidden`, `activation`), the Nature CNN
+    over (stack, H, W) images (Discrete actions), or for a Dict with image keys a CNN per image
+    key followed by the MLP."""
     policy: nn.Module
-    if is_image(info):
+    if info.image_keys:
+        net = dict_network(info.obs_keys, hidden, activation, info.act_dim)
+        policy = (CategoricalPolicy(info.obs_dim, info.act_dim, hidden, logits_net=net)
+                  if info.discrete else
+                  GaussianPolicy(info.obs_dim, info.act_dim, hidden, log_std_init=log_std_init,
+                                 mu_net=net))
+    elif is_image(info):
         if not info.discrete:
             raise UserError("vpg/ppo take image observations with Discrete actions; for Box "
                             "actions from pixels flatten the images or use features")
@@ -194,11 +212,18 @@ def make_policy(info: Spaces, hidden: tuple[int, ...], activation: str,
 
 
 def make_value(obs_dim: int, hidden: tuple[int, ...], activation: str,
-               ortho_init: bool = True, image_shape: tuple[int, ...] | None = None) -> nn.Module:
-    """V_φ(s): an MLP with a scalar head, or its own Nature CNN for images (the policy's is not
-    shared, as SB3's share_features_extractor=False: one optimiser step still updates both)."""
-    value = NatureCNN(image_shape, 1) if image_shape else mlp([obs_dim, *hidden, 1],
-                                                              ACTIVATIONS[activation])
+               ortho_init: bool = True, image_shape: tuple[int, ...] | None = None,
+               keys: tuple[ObsKey, ...] = ()) -> nn.Module:
+    """V_φ(s): an MLP with a scalar head, or its own Nature CNN for images, or its own CNNs for
+    a Dict's image keys (the policy's are not shared, as SB3's share_features_extractor=False:
+    one optimiser step still updates both)."""
+    value: nn.Module
+    if any(key.kind == "image" for key in keys):
+        value = dict_network(keys, hidden, activation, 1)
+    elif image_shape:
+        value = NatureCNN(image_shape, 1)
+    else:
+        value = mlp([obs_dim, *hidden, 1], ACTIVATIONS[activation])
     if ortho_init:
         orthogonal_init(value, head_gain=1.0)
     return value
@@ -208,7 +233,8 @@ def make_networks(cfg: Any, info: Spaces) -> tuple[nn.Module, nn.Module]:
     """(π_θ, V_φ) for an on-policy config (hidden, activation, log_std_init, ortho_init)."""
     policy = make_policy(info, cfg.hidden, cfg.activation, cfg.log_std_init, cfg.ortho_init)
     value = make_value(info.obs_dim, cfg.hidden, cfg.activation, cfg.ortho_init,
-                       image_shape=info.obs_shape if is_image(info) else None)
+                       image_shape=info.obs_shape if is_image(info) else None,
+                       keys=info.obs_keys)
     return policy, value
 
 

@@ -26,7 +26,9 @@ from torch import nn
 from tdrl import fast
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
 from tdrl.config import OffPolicyConfig, from_dict, run_defaults
+from tdrl.encoders import DictEncoder
 from tdrl.envs import make_env
+from tdrl.envs.dict_obs import ObsKey
 from tdrl.envs.spaces import Spaces, check_spaces
 from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError, UserError
@@ -34,6 +36,7 @@ from tdrl.evaluation import Policy
 from tdrl.fast import apply_gradients, clip_grad_norm
 from tdrl.loops.offpolicy import train_offpolicy
 from tdrl.nets import hard_update, mlp, polyak_update
+from tdrl.policy import TrainedPolicy, epsilon_greedy
 from tdrl.replay import FrameReplay, PrioritizedSampler, Sample, UniformSampler, VectorReplay
 from tdrl.run import Run
 from tdrl.utils import linear_schedule
@@ -145,7 +148,20 @@ def relu_mlp_layers(modules: list[nn.Module]) -> list[nn.Linear] | None:
     return linears if ok else None  # type: ignore[return-value]
 
 
-def build_q_network(cfg: Config, obs_shape: tuple[int, ...], n_actions: int) -> QNetwork:
+def build_q_network(cfg: Config, obs_shape: tuple[int, ...], n_actions: int,
+                    keys: tuple[ObsKey, ...] = ()) -> QNetwork:
+    """Q_φ for the env's observations: an MLP over vectors, the 2013 / Nature CNN over
+    (stack, 84, 84) frames, or for a packed Dict with image keys (`keys`) a CNN per image key
+    (`DictEncoder`) followed by the MLP."""
+    if any(key.kind == "image" for key in keys):
+        if cfg.network not in ("auto", "mlp"):
+            raise UserError(f"network '{cfg.network}' takes (stack, 84, 84) frames; a Dict "
+                            f"observation's image keys get their own CNN: use --network auto")
+        encoder = DictEncoder(keys)
+        feats = nn.Sequential(encoder, mlp([encoder.out_dim, *cfg.hidden_sizes[:-1]],
+                                           output_activation=nn.ReLU))
+        head_in = cfg.hidden_sizes[-2] if len(cfg.hidden_sizes) > 1 else encoder.out_dim
+        return QNetwork(feats, head_in, cfg.hidden_sizes[-1], n_actions, cfg.dueling)
     kind = cfg.network if cfg.network != "auto" else ("mlp" if len(obs_shape) == 1 else "dqn2013")
     if kind == "mlp":
         if len(obs_shape) != 1:
@@ -291,9 +307,10 @@ class DQNAgent:
         self.cfg, self.device = cfg, device
         self.spaces = check_spaces(envs.single_observation_space, envs.single_action_space,
                                    "dqn", cfg.env, actions="discrete", observations="any")
-        obs_shape, n_actions = self.spaces.obs_shape, self.spaces.act_dim
-        self.q_net = build_q_network(cfg, obs_shape, n_actions).to(device)
-        self.target_net = build_q_network(cfg, obs_shape, n_actions).to(device)
+        obs_shape = self.spaces.obs_shape
+        keys, n_actions = self.spaces.obs_keys, self.spaces.act_dim
+        self.q_net = build_q_network(cfg, obs_shape, n_actions, keys).to(device)
+        self.target_net = build_q_network(cfg, obs_shape, n_actions, keys).to(device)
         self.target_net.load_state_dict(self.q_net.state_dict())
         self.target_net.requires_grad_(False)
         self.optimizer = _optimizer(cfg, self.q_net)
@@ -363,7 +380,7 @@ class DQNAgent:
         return metrics | {"train/epsilon": torch.tensor(self.epsilon(step))}
 
     def policy(self) -> Policy:
-        return _policy(self.q_net, self.device)
+        return _policy(self.q_net, self.spaces, self.cfg.eps_end, self.device)
 
     def state_dict(self, with_buffer: bool) -> dict[str, Any]:
         state: dict[str, Any] = {
@@ -458,11 +475,11 @@ def _optimizer(cfg: Config, q_net: nn.Module) -> torch.optim.Optimizer:
         return torch.optim.Adam(q_net.parameters(), lr=cfg.lr, foreach=True)
 
 
-def _policy(q_net: nn.Module, device: torch.device) -> Policy:
-    def policy(obs: Any) -> int:
-        return int(greedy_actions(q_net, np.asarray(obs)[None], device)[0])
-
-    return policy
+def _policy(q_net: nn.Module, spaces: Spaces, epsilon: float, device: torch.device
+            ) -> TrainedPolicy:
+    """Greedy in Q_φ; deterministic=False: ε-greedy with the schedule's final ε."""
+    return TrainedPolicy(spaces, lambda obs: q_net(obs).argmax(dim=1),
+                         epsilon_greedy(q_net, epsilon), device=device)
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
@@ -470,7 +487,7 @@ def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     cfg = from_dict(Config, payload["config"], source="checkpoint config")
     state = payload["state"].get("agent", payload["state"])  # step_*.pt or best.pt
     spaces = Spaces.from_state(state["spaces"])
-    q_net = build_q_network(cfg, spaces.obs_shape, spaces.act_dim)
+    q_net = build_q_network(cfg, spaces.obs_shape, spaces.act_dim, spaces.obs_keys)
     q_net.load_state_dict(state["q_net"])
     q_net.eval()
-    return _policy(q_net.to(device), torch.device(device))
+    return _policy(q_net.to(device), spaces, cfg.eps_end, torch.device(device))

@@ -27,7 +27,7 @@ from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.fast import adam, clip_grad_norm
-from tdrl.loops.onpolicy import Rollout, deterministic_policy, rms_from_state, train_onpolicy
+from tdrl.loops.onpolicy import Rollout, rms_from_state, train_onpolicy, trained_policy
 from tdrl.loops.onpolicy import make_eval_env as make_eval_env  # `tdrl eval`: whole Atari games
 from tdrl.onpolicy import (
     episode_return,
@@ -167,10 +167,10 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """Deterministic policy (argmax / mean) from a vpg checkpoint."""
+    """π_θ from a vpg checkpoint: the mode action, or sampled (`tdrl.policy`)."""
     cfg, s = payload["config"], payload["state"]
     info = Spaces.from_state(s["spaces"])
     policy = make_policy(info, tuple(cfg["hidden"]), cfg["activation"], cfg["log_std_init"],
                          ortho_init=False)
     policy.load_state_dict(s["agent"]["policy"])
-    return deterministic_policy(policy, info, rms_from_state(s["collector"]["obs_rms"]))
+    return trained_policy(policy, info, rms_from_state(s["collector"]["obs_rms"]))

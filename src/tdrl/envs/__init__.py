@@ -2,7 +2,8 @@
 
 Importing `tdrl` registers:
 - `tdrl/GridWorld-v0`: the lecture's 12×7 grid world (see `tdrl.envs.gridworld`);
-- `tdrl/PandaGrasp-v0`: 6D grasping from point clouds (needs the `grasp` extra: pybullet).
+- `tdrl/PandaGrasp-v0`: 6D grasping from point clouds (needs the `grasp` extra: pybullet);
+- `tdrl/PointGoal-v0`: a point steered to a goal, with Dict observations (`tdrl.envs.point_goal`).
 
 An env string is a registered Gymnasium id (`CartPole-v1`), `module:EnvId-v0` (import the
 module, which registers the id, then make it) or `module:ClassName` (a `gymnasium.Env` subclass
@@ -34,6 +35,7 @@ from tdrl.utils import did_you_mean
 
 GRIDWORLD_ID = "tdrl/GridWorld-v0"
 GRASP_ID = "tdrl/PandaGrasp-v0"
+POINT_GOAL_ID = "tdrl/PointGoal-v0"
 LOCAL_NAMESPACE = "local"
 """Ids that `env_string` registers for envs passed from Python that no module can name."""
 
@@ -49,6 +51,9 @@ def register_envs() -> None:
                      max_episode_steps=200)
     if GRASP_ID not in gym.registry:
         gym.register(GRASP_ID, entry_point="tdrl.envs.grasp.env:PandaGraspEnv")
+    if POINT_GOAL_ID not in gym.registry:
+        gym.register(POINT_GOAL_ID, entry_point="tdrl.envs.point_goal:PointGoal",
+                     max_episode_steps=50)
 
 
 def import_quietly(module: str) -> None:

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from tdrl.envs import bad_kwarg_message, gym_target
+from tdrl.envs.dict_obs import pack_dict_observations
 from tdrl.errors import UserError
 
 
@@ -24,6 +25,8 @@ def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None =
                  asynchronous: bool = False) -> gym.vector.VectorEnv:
     """`num_envs` copies of `env_id` with SAME_STEP autoreset and episode statistics."""
     target, kwargs = gym_target(env_id, env_kwargs or {})  # an id, or a spec for module:Class
+    # last, after the caller's wrappers: a Dict observation becomes one vector that keeps its keys
+    wrappers = [*(wrappers or []), pack_dict_observations]
     try:
         envs = gym.make_vec(
             target, num_envs=num_envs, vectorization_mode="async" if asynchronous else "sync",

@@ -29,6 +29,7 @@ from tdrl.envs import make_env
 from tdrl.envs.spaces import Spaces, check_spaces
 from tdrl.envs.vector import finished_episodes, game_continues, make_vec_env, real_next_obs
 from tdrl.errors import UserError
+from tdrl.policy import TrainedPolicy
 from tdrl.run import EpisodeStats, Every, NonFiniteError, Run, rng_states, set_rng_states
 from tdrl.utils import flush_denormals, seed_everything
 
@@ -86,7 +87,7 @@ def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolic
         raise UserError(f"{run.algo} takes vector or (stack, H, W) image observations; "
                         f"'{cfg.env}' has shape {spaces.obs_shape}: flatten them with "
                         f"gymnasium.wrappers.FlattenObservation")
-    if len(spaces.obs_shape) == 3 and cfg.normalize_obs:
+    if (len(spaces.obs_shape) == 3 or spaces.image_keys) and cfg.normalize_obs:
         raise UserError("normalize_obs standardises vector observations; images are scaled by "
                         "1/255 in the network: pass --normalize-obs false")
     agent = make_agent(spaces)
@@ -107,7 +108,7 @@ def _train(cfg: OnPolicyConfig, run: Run, make_agent: Callable[[Spaces], OnPolic
                 "stats": stats.state_dict(), "spaces": spaces.as_state()}
 
     def evaluate() -> dict[str, float]:
-        policy = deterministic_policy(agent.policy, spaces, collector.obs_rms)
+        policy = trained_policy(agent.policy, spaces, collector.obs_rms)
         return run.evaluate(step, policy, lambda: make_eval_env(cfg), cfg.eval_episodes,
                             cfg.seed)
 
@@ -387,19 +388,18 @@ def _complete_mask(cols: dict[str, torch.Tensor]) -> torch.Tensor:
     return (ends_from_t > 0).float()
 
 
-def deterministic_policy(policy: nn.Module, info: Spaces,
-                         obs_rms: RunningMeanStd | None) -> Callable[[Any], Any]:
-    """One observation -> the mode action (argmax / clipped mean), with frozen normalisation."""
+def trained_policy(policy: nn.Module, info: Spaces, obs_rms: RunningMeanStd | None
+                   ) -> TrainedPolicy:
+    """π_θ for evaluation and `tdrl.load`: the mode action (argmax / clipped mean), or with
+    deterministic=False a sample a ~ π_θ(·|s), the observations normalised as frozen here."""
 
-    @torch.no_grad()
-    def act(obs: Any) -> Any:
-        raw = np.asarray(obs)
-        x = torch.from_numpy(normalize_obs(raw[None] if raw.dtype == np.uint8 else
-                                           raw.astype(np.float64)[None], obs_rms))
-        a = policy.mode(x)[0].numpy()
-        return int(a) if info.discrete else info.clip(a)
+    def prepare(raw: np.ndarray) -> np.ndarray:
+        return normalize_obs(raw if raw.dtype == np.uint8 else raw.astype(np.float64), obs_rms)
 
-    return act
+    def sample(obs: Tensor) -> Tensor:
+        return policy.sample(obs, torch.default_generator)[0]
+
+    return TrainedPolicy(info, policy.mode, sample, None if info.discrete else info.clip, prepare)
 
 
 def rms_from_state(state: dict[str, Any] | None) -> RunningMeanStd | None:
