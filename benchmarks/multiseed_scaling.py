@@ -1,0 +1,180 @@
+"""Many seeds in one process: aggregate env steps/s against the number of seeds K.
+
+For SAC and TD3 on Pendulum-v1 with the library defaults (256×256 networks, batch 256, one
+gradient step per env step, `--precision auto`), one torch thread: `tdrl train ALGO --seeds
+0-(K-1)` for K = 1, 2, 4, 8, 16, and the single-seed `tdrl train ALGO` before and after them
+(the baseline is their mean, so a drift of the shared machine's speed shows as their gap).
+
+Measured per run, from the first seed's metrics.csv between the first log row after
+`learning_starts` and the last one: aggregate env steps/s = K × steps / wall seconds, and the
+same per second of this process's CPU time (what other jobs on a shared machine barely move;
+the ratio reported uses it). Each run takes about `--seed-steps` seed-steps after learning
+starts (at least `--min-steps` steps), so that every K costs about the same time.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/multiseed_scaling.py --record
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import tdrl
+from tdrl.multiseed import train_seeds
+from tdrl.utils import resolve_precision
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import command_line, write_record
+
+LEARNING_STARTS = 300  # ≥ batch 256; the random warm-up is not what is measured
+LOG_EVERY = 50
+
+
+def hyper(steps_after: int) -> dict[str, Any]:
+    total = LEARNING_STARTS + steps_after
+    return {"total_steps": total, "learning_starts": LEARNING_STARTS, "buffer_size": total,
+            "eval_episodes": 0, "log_every": LOG_EVERY, "checkpoint_every": 0, "threads": 1,
+            "use_preset": False, "progress": False, "verbose": False}
+
+
+def rates(run_dir: Path, k: int) -> tuple[float, float, int]:
+    """(aggregate steps/s of wall time, of CPU time, steps measured) after learning starts."""
+    with (run_dir / "metrics.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r.get("charts/process_time")]
+    rows = [r for r in rows if int(r["step"]) >= LEARNING_STARTS + LOG_EVERY]  # skip the 1st burst
+    first, last = rows[0], rows[-1]
+    n = int(last["step"]) - int(first["step"])
+    wall = float(last["wall_time"]) - float(first["wall_time"])
+    cpu = float(last["charts/process_time"]) - float(first["charts/process_time"])
+    return k * n / wall, k * n / cpu, n
+
+
+def steps_for(k: int, seed_steps: int, min_steps: int) -> int:
+    n = max(min_steps, seed_steps // k)
+    return -(-n // LOG_EVERY) * LOG_EVERY + LOG_EVERY  # whole log rows, plus the skipped one
+
+
+def run(algo: str, k: int | None, seed_steps: int, min_steps: int, root: Path) -> dict[str, Any]:
+    """k = None: the single-seed `tdrl train`; else `--seeds 0-(k-1)`."""
+    n = steps_for(k or 1, seed_steps, min_steps)
+    t0 = time.perf_counter()
+    if k is None:
+        result = tdrl.train(algo, "Pendulum-v1", seed=0, run_dir=root / f"{algo}-single-{t0}",
+                            **hyper(n))
+        run_dir = result.run_dir
+    else:
+        results = train_seeds(algo, "Pendulum-v1", tuple(range(k)),
+                              run_dir=root / f"{algo}-k{k}-{t0}", **hyper(n))
+        run_dir = results[0].run_dir
+    wall_sps, cpu_sps, measured = rates(run_dir, k or 1)
+    shutil.rmtree(run_dir.parent if k is not None else run_dir, ignore_errors=True)
+    out = {"algo": algo, "k": k, "steps": measured, "sps_wall": round(wall_sps, 1),
+           "sps_cpu": round(cpu_sps, 1), "wall_s": round(time.perf_counter() - t0, 1)}
+    print(out, flush=True)
+    return out
+
+
+def critic_step_ms(k: int, hidden: tuple[int, ...], repeats: int = 40) -> dict[str, float]:
+    """One forward + backward of K seeds' twin critics (Pendulum's 3 + 1 inputs, batch 256), as
+    tdrl stacks them (`StackedQEnsemble`: one `baddbmm` per layer for all K·2 members) and as
+    `torch.func.vmap` over `functional_call` of one seed's `QEnsemble` would: ms per step."""
+    from torch.func import functional_call, vmap
+
+    from tdrl.nets import QEnsemble, StackedQEnsemble
+
+    ensembles = [QEnsemble(2, 3, 1, hidden) for _ in range(k)]
+    stacked = StackedQEnsemble(ensembles)
+    params = list(stacked.parameters())
+    names = [n for n, _ in ensembles[0].named_parameters()]
+    obs, act = torch.randn(k, 256, 3), torch.randn(k, 256, 1)
+
+    def bmm() -> None:
+        torch.autograd.grad(stacked(obs, act).square().mean(), params)
+
+    def vmapped() -> None:
+        q = vmap(lambda ps, o, a: functional_call(ensembles[0], dict(zip(names, ps, strict=True)),
+                                                  (o, a)))(params, obs, act)
+        torch.autograd.grad(q.square().mean(), params)
+
+    out = {}
+    for name, fn in (("bmm", bmm), ("vmap", vmapped), ("bmm_again", bmm)):
+        for _ in range(5):
+            fn()
+        t0 = time.process_time()
+        for _ in range(repeats):
+            fn()
+        out[name] = round((time.process_time() - t0) / repeats * 1e3, 3)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--algos", nargs="+", default=["sac", "td3"])
+    p.add_argument("--ks", nargs="+", type=int, default=[1, 2, 4, 8, 16])
+    p.add_argument("--seed-steps", type=int, default=2000,
+                   help="seed-steps after learning starts per run (K × steps)")
+    p.add_argument("--min-steps", type=int, default=100, help="steps per run at least")
+    p.add_argument("--record", action="store_true", help="write benchmarks/results/multiseed/")
+    ns = p.parse_args()
+    torch.set_num_threads(1)
+    precision = resolve_precision("auto", torch.device("cpu"))
+    t_start = time.perf_counter()
+    kernels = {f"k{k}_{'x'.join(map(str, h))}": critic_step_ms(k, h)
+               for h in ((64, 64), (256, 256)) for k in (1, 8)}
+    print("critic forward + backward, ms (stacked baddbmm vs vmap):", kernels, flush=True)
+    if ns.record:
+        k8 = kernels["k8_256x256"]
+        write_record(
+            "multiseed", "stacked_bmm_vs_vmap",
+            title="8 seeds' twin critics (256×256, batch 256), forward + backward: stacked "
+                  f"baddbmm {k8['bmm']:.1f} ms, torch.func.vmap {k8['vmap']:.1f} ms",
+            metric="speed ratio stacked baddbmm / vmap (CPU time per step)",
+            value=round(k8["vmap"] / ((k8["bmm"] + k8["bmm_again"]) / 2), 2),
+            command=command_line(), extra={"ms_per_step": kernels, "threads": 1})
+    with tempfile.TemporaryDirectory(prefix="tdrl-multiseed-") as tmp:
+        root = Path(tmp)
+        for algo in ns.algos:
+            t_algo = time.perf_counter()
+            before = run(algo, None, ns.seed_steps, ns.min_steps, root)
+            points = [run(algo, k, ns.seed_steps, ns.min_steps, root) for k in ns.ks]
+            after = run(algo, None, ns.seed_steps, ns.min_steps, root)
+            single = (before["sps_cpu"] + after["sps_cpu"]) / 2
+            single_wall = (before["sps_wall"] + after["sps_wall"]) / 2
+            print(f"{algo}: single-seed {single:.1f} steps per CPU-second "
+                  f"(before {before['sps_cpu']}, after {after['sps_cpu']})")
+            for pt in points:
+                print(f"  K={pt['k']:2d}: {pt['sps_cpu']:7.1f} aggregate steps per CPU-second, "
+                      f"{pt['sps_cpu'] / single:.2f}× single-seed")
+            if not ns.record:
+                continue
+            for pt in points:
+                write_record(
+                    "multiseed", f"{algo}_pendulum_k{pt['k']:02d}",
+                    title=f"{algo.upper()} Pendulum-v1, {pt['k']} seed{'s' if pt['k'] > 1 else ''} "
+                          f"in one process: {pt['sps_cpu']:,.0f} aggregate steps/s "
+                          f"(one single-seed run: {single:,.0f})",
+                    metric="aggregate env steps per CPU-second after learning starts, ratio to "
+                           "one single-seed run",
+                    value=round(pt["sps_cpu"] / single, 2), seeds=list(range(pt["k"])),
+                    command=command_line(), wall_s=pt["wall_s"],
+                    extra={"k": pt["k"], "aggregate_sps_cpu": pt["sps_cpu"],
+                           "aggregate_sps_wall": pt["sps_wall"], "steps_per_seed": pt["steps"],
+                           "single_seed_sps_cpu": [before["sps_cpu"], after["sps_cpu"]],
+                           "single_seed_sps_wall": round(single_wall, 1),
+                           "ratio_wall": round(pt["sps_wall"] / single_wall, 2),
+                           "precision": precision, "networks": "256x256, batch 256",
+                           "threads": 1})
+            print(f"{algo}: {time.perf_counter() - t_algo:.0f} s")
+    print(f"total {time.perf_counter() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
