@@ -26,6 +26,7 @@ from tdrl.fast import adam, descend, maybe_compile
 from tdrl.loops.actor_critic import learner_state, train_actor_critic
 from tdrl.loops.offpolicy import tensor_policy
 from tdrl.nets import QEnsemble, deterministic_actor, frozen_copy, polyak_update
+from tdrl.policy import gaussian_exploration
 from tdrl.replay import Batch
 from tdrl.run import Run
 
@@ -141,9 +142,12 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """Deterministic μ_θ(s), rescaled to the env's action bounds."""
+    """μ_θ(s) (deterministic=False: plus the training's N(0, σ²) noise), rescaled to the env's
+    action bounds."""
     cfg = payload["config"]
     state, spaces = learner_state(payload)
     actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
     actor.load_state_dict(state["actor"])
-    return tensor_policy(actor.to(device).eval(), spaces, device)
+    actor = actor.to(device).eval()
+    return tensor_policy(actor, spaces, device,
+                         sample=gaussian_exploration(actor, float(cfg["action_noise"])))

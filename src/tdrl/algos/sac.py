@@ -304,9 +304,10 @@ def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) ->
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """Deterministic tanh(μ_θ(s)), rescaled to the env's action bounds."""
+    """tanh(μ_θ(s)) (deterministic=False: ã ~ π_θ(·|s)), rescaled to the env's action bounds."""
     cfg = payload["config"]
     state, spaces = learner_state(payload)
     actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
     actor.load_state_dict(state["actor"])
-    return tensor_policy(actor.to(device).eval().mean_action, spaces, device)
+    actor = actor.to(device).eval()
+    return tensor_policy(actor.mean_action, spaces, device, sample=lambda obs: actor(obs)[0])

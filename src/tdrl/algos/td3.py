@@ -38,6 +38,7 @@ from tdrl.nets import (
     frozen_copy,
     polyak_update,
 )
+from tdrl.policy import gaussian_exploration
 from tdrl.replay import Batch
 from tdrl.run import Run
 
@@ -208,9 +209,12 @@ def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) ->
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """Deterministic μ_θ(s), rescaled to the env's action bounds."""
+    """μ_θ(s) (deterministic=False: plus the training's N(0, σ²) noise), rescaled to the env's
+    action bounds."""
     cfg = payload["config"]
     state, spaces = learner_state(payload)
     actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
     actor.load_state_dict(state["actor"])
-    return tensor_policy(actor.to(device).eval(), spaces, device)
+    actor = actor.to(device).eval()
+    return tensor_policy(actor, spaces, device,
+                         sample=gaussian_exploration(actor, float(cfg["action_noise"])))

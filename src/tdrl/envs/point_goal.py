@@ -7,8 +7,8 @@ channels last, as a camera gives it): the point red, the goal green.
 
 Dynamics: p ← clip(p + 0.1 a, −1, 1) with a ∈ [−1, 1]² (``discrete=True``: 5 actions, stay and
 ±0.1 along x or y). Reward −‖p − g‖ every step; the episode terminates once ‖p − g‖ < 0.1
-(``info["success"]``) and is truncated after 50 steps. A random policy scores about −40, one
-that goes straight to the goal about −5.
+(``info["success"]``) and is truncated after 50 steps. Over 200 episodes a random policy scores
+−53, heading for the centre (blind to the goal) −39, going straight to the goal −5.5.
 """
 
 from __future__ import annotations

@@ -91,7 +91,7 @@ class ActorCriticAgent:
         return info
 
     def policy(self) -> Policy:
-        return tensor_policy(self.learner.act, self.spaces, self.device)
+        return tensor_policy(self.learner.act, self.spaces, self.device, self.learner.explore)
 
     def state_dict(self, with_buffer: bool) -> dict[str, Any]:
         state = {"learner": self.learner.state_dict(), "spaces": self.spaces.as_state(),
