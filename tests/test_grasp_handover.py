@@ -401,3 +401,26 @@ def test_dagger_labels_of_ga_ddpg_follow_the_current_pose_of_a_moving_object() -
         assert err < 1e-9
     assert np.linalg.norm(world_goals[-1][:3, 3] - world_goals[0][:3, 3]) > 0.02
     assert all(a is not None for a in ep.expert_act)  # every learner step has a DAgger label
+
+
+def test_cloud_memory_leaves_no_trail_of_a_moving_object() -> None:
+    trails = {}
+    for memory in (0, 1):
+        env = PandaGraspEnv(num_points=64, motion="handover", split="test", cloud_memory=memory)
+        try:
+            env.reset(seed=10003)
+            for _ in range(10):
+                env.step(np.zeros(6, np.float32))  # the gripper waits while the hand moves
+            cloud = env.world_points()
+            # memory 1: the cloud is the latest frame alone, all of it on the object as it is now
+            latest = geo.voxel_downsample(env.scene.camera_object_points(), env.config.voxel_size)
+            lo, hi = env.scene.bullet.getAABB(env.scene.object)
+            off = np.maximum(np.maximum(np.array(lo) - cloud, cloud - np.array(hi)), 0.0)
+            trails[memory] = float((np.linalg.norm(off, axis=1) > 0.01).mean())
+            if memory == 1:
+                np.testing.assert_array_equal(cloud, latest)
+        finally:
+            env.close()
+    assert trails[1] == 0.0 and trails[0] > 0.1  # accumulated: points where the object was
+    with pytest.raises(ValueError, match="cloud_memory"):
+        GraspConfig(cloud_memory=-1)

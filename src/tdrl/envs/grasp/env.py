@@ -64,6 +64,10 @@ class GraspConfig:
     """The object must rise more than this (metres) after close-and-lift for reward 1."""
     voxel_size: float = 0.004
     """Voxel edge used to de-duplicate the accumulated world-frame cloud, metres."""
+    cloud_memory: int = 0
+    """Camera frames the observed cloud is made of: 0 every frame of the episode (GA-DDPG's
+    accumulation in the world frame); k > 0 the last k frames that saw the object, so an
+    object that moves leaves no trail of points where it was."""
     render_size: tuple[int, int] = (320, 240)
     """Width and height of ``render()``'s third-person RGB frame."""
     motion: str = "none"
@@ -100,6 +104,8 @@ class GraspConfig:
             raise ValueError("max_translation and max_rotation_deg must be positive step bounds")
         if self.motion not in MOTIONS:
             raise ValueError(f"motion={self.motion!r} is unknown; use one of {', '.join(MOTIONS)}")
+        if self.cloud_memory < 0:
+            raise ValueError(f"cloud_memory={self.cloud_memory} must be >= 0 (0: every frame)")
         if not 0.0 <= self.motion_prob <= 1.0:
             raise ValueError(f"motion_prob={self.motion_prob} must lie in [0, 1]")
         self.handover_config()  # validates the handover fields
@@ -558,6 +564,7 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._handover = cfg.handover_config()
         self.scene = PandaScene(cfg.split, cfg.camera_size, cfg.camera_fov, cfg.substeps,
                                 objects)
+        self._frames: list[np.ndarray] = []  # cloud_memory > 0: the last frames' points
         self._world_points = np.zeros((0, 3))
         self._t = 0
         self._episode = 0
@@ -605,6 +612,7 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._t = 0
         self._episode += 1
         self._world_points = np.zeros((0, 3))
+        self._frames = []
         self._accumulate()
         return self._observation(), self._info(success=False)
 
@@ -637,7 +645,12 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     # ----- observation -----
     def _accumulate(self) -> None:
         new = self.scene.camera_object_points()
-        merged = np.concatenate([self._world_points, new]) if len(new) else self._world_points
+        if self.config.cloud_memory:
+            if len(new):  # a frame that missed the object keeps the last ones that saw it
+                self._frames = [*self._frames, new][-self.config.cloud_memory:]
+            merged = np.concatenate(self._frames) if self._frames else np.zeros((0, 3))
+        else:
+            merged = np.concatenate([self._world_points, new]) if len(new) else self._world_points
         self._world_points = geo.voxel_downsample(merged, self.config.voxel_size)
 
     def _observation(self) -> dict[str, np.ndarray]:
