@@ -83,6 +83,7 @@ nav:
       - Videos: videos.md
       - Exporting a policy: export.md
       - Sweeps: sweeps.md
+      - Many seeds in one process: multiseed.md
   - Reference:
       - Command line: cli.md
       - Python API: api.md

@@ -159,7 +159,7 @@ def main() -> None:
                 write_record(
                     "multiseed", f"{algo}_pendulum_k{pt['k']:02d}",
                     title=f"{algo.upper()} Pendulum-v1, {pt['k']} seed{'s' if pt['k'] > 1 else ''} "
-                          f"in one process: {pt['sps_cpu']:,.0f} aggregate steps/s "
+                          f"in one process: {pt['sps_cpu']:,.0f} aggregate steps per CPU-second "
                           f"(one single-seed run: {single:,.0f})",
                     metric="aggregate env steps per CPU-second after learning starts, ratio to "
                            "one single-seed run",

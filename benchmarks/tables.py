@@ -58,11 +58,11 @@ ALGORITHMS = [
 # the detail page of each group, relative to docs/ (None: no page)
 GROUP_PAGES = {"dqn": "results/dqn.md", "offpolicy": "results/offpolicy.md", "pg": "results/pg.md",
                "ga_ddpg": "results/ga_ddpg.md", "grasp_env": "grasping.md", "grasp": "grasping.md",
-               "tabular": "tabular.md"}
+               "tabular": "tabular.md", "multiseed": "multiseed.md"}
 GROUP_TITLES = {"tabular": "Tabular methods", "dqn": "DQN", "offpolicy": "DDPG, TD3, SAC",
                 "pg": "Policy gradients (VPG, PPO)", "grasp_env": "Grasping environment and expert",
                 "grasp": "Grasping variants (object motion, object sets)", "ga_ddpg": "GA-DDPG",
-                "sweep": "Hyper-parameter sweeps"}
+                "sweep": "Hyper-parameter sweeps", "multiseed": "Many seeds in one process"}
 
 
 def decimals(x: float) -> int:
