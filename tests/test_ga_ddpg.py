@@ -523,3 +523,17 @@ def test_the_registry_finds_the_phases_in_tdrl_algos_ga_ddpg_whichever_module_co
             "assert g.train is t.train and g.make_eval_env is t.make_eval_env; print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.stdout.strip() == "ok", out.stderr
+
+
+def test_handover_preset_loads_strictly_and_starts_from_the_shipped_policy() -> None:
+    from pathlib import Path
+
+    import tdrl
+
+    root = Path(__file__).resolve().parents[1]
+    path = root / "configs" / "ga_ddpg" / "tdrl-PandaGrasp-v0-handover.yaml"
+    assert path.read_text().startswith("#")
+    cfg = tdrl.api.resolve_config("ga_ddpg", "tdrl/PandaGrasp-v0", config=path)
+    assert cfg.train_env_kwargs["motion"] == "handover" and "motion" not in cfg.env_kwargs
+    assert cfg.env_kwargs["cloud_memory"] == 1 and cfg.pretrain_updates == 0
+    assert (root / str(cfg.init_checkpoint)).is_file() and not cfg.checkpoint_buffers
