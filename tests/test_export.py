@@ -97,10 +97,10 @@ def test_the_exported_graph_contains_the_rescaling_and_the_normaliser(runs: Runs
     the rescale and the normaliser are buffers of the module, i.e. inside the exported graph."""
     from tdrl.export import policy_module
 
-    model, _ = policy_module(checkpoint.load(checkpoint.latest_checkpoint(runs["td3"] / "checkpoints")))
+    model, _, _ = policy_module(checkpoint.load(checkpoint.latest_checkpoint(runs["td3"] / "checkpoints")))
     buffers = dict(model.named_buffers())
     assert torch.equal(buffers["rescale.low"], torch.tensor([-2.0]))
-    model, _ = policy_module(checkpoint.load(checkpoint.latest_checkpoint(runs["ppo"] / "checkpoints")))
+    model, _, _ = policy_module(checkpoint.load(checkpoint.latest_checkpoint(runs["ppo"] / "checkpoints")))
     assert "normalize.mean" in dict(model.named_buffers())
 
 
@@ -137,3 +137,62 @@ def test_atari_q_network_takes_uint8_frame_stacks(tmp_path: Path) -> None:
     policy = dqn.load_policy(checkpoint.load(path))
     expected = np.array([policy(f) for f in frames])
     np.testing.assert_array_equal(session.run(["action"], {"obs": frames})[0], expected)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "vpg"])
+def test_image_policies_of_ppo_and_vpg_export_with_uint8_frames(algo: str, tmp_path: Path) -> None:
+    """The Nature CNN policy: `obs` is the uint8 (batch, 4, 84, 84) stack, scaled in the graph."""
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from tdrl.config import to_dict
+    from tdrl.envs.spaces import Spaces
+    from tdrl.onpolicy import make_policy
+    from tdrl.registry import get_algo
+
+    torch.manual_seed(0)
+    spec = get_algo(algo)
+    cfg = spec.config_cls()(env="ALE/Pong-v5")
+    spaces = Spaces(obs_shape=(4, 84, 84), obs_dtype="uint8", n_actions=6)
+    policy = make_policy(spaces, cfg.hidden, cfg.activation)
+    state = {"spaces": spaces.as_state(), "agent": {"policy": policy.state_dict()},
+             "collector": {"obs_rms": None}}
+    path = checkpoint.save(tmp_path / "step_0.pt", algo, 0, state, to_dict(cfg))
+    frames = np.random.default_rng(0).integers(0, 256, (5, 4, 84, 84), dtype=np.uint8)
+    expected = spec.policy_loader()(checkpoint.load(path))(frames)
+    assert main(["export", str(path), "--format", "onnx", "--out", str(tmp_path / "p.onnx")]) == 0
+    session = ort.InferenceSession(str(tmp_path / "p.onnx"), providers=["CPUExecutionProvider"])
+    assert session.get_inputs()[0].type == "tensor(uint8)"
+    np.testing.assert_array_equal(session.run(["action"], {"obs": frames})[0], expected)
+    main(["export", str(path), "--format", "torchscript", "--out", str(tmp_path / "p.pt")])
+    scripted = torch.jit.load(str(tmp_path / "p.pt"))
+    np.testing.assert_array_equal(scripted(torch.from_numpy(frames)).numpy(), expected)
+
+
+@pytest.mark.parametrize("algo,kwargs,params", [
+    ("ppo", {"image": True}, {"total_steps": 128, "n_steps": 64, "hidden": (16,)}),
+    ("dqn", {"discrete": True}, {"total_steps": 200, "learning_starts": 100,
+                                 "hidden_sizes": (16,)}),
+])
+def test_dict_observations_export_one_input_per_key(algo: str, kwargs: dict, params: dict,
+                                                    tmp_path: Path) -> None:
+    """Inputs named as the Dict's keys, raw as the env gives them; the graph packs them."""
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    run = tdrl.train(algo, "tdrl/PointGoal-v0", run_dir=tmp_path / "run", env_kwargs=kwargs,
+                     progress=False, verbose=False, eval_episodes=0, checkpoint_every=0, **params)
+    env = make_env("tdrl/PointGoal-v0", **kwargs)
+    env.observation_space.seed(0)
+    samples = [env.observation_space.sample() for _ in range(6)]
+    batch = {k: np.stack([o[k] for o in samples]) for k in samples[0]}
+    _, _, policy = tdrl.load(run.run_dir)
+    expected = np.asarray(policy(batch))
+    assert main(["export", str(run.run_dir), "--out", str(tmp_path / "p.onnx")]) == 0
+    session = ort.InferenceSession(str(tmp_path / "p.onnx"), providers=["CPUExecutionProvider"])
+    names = [i.name for i in session.get_inputs()]
+    assert names == list(env.observation_space.spaces)
+    got = session.run(["action"], dict(batch))[0]
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
+    main(["export", str(run.run_dir), "--format", "torchscript", "--out", str(tmp_path / "p.pt")])
+    scripted = torch.jit.load(str(tmp_path / "p.pt"))
+    out = scripted(*(torch.from_numpy(np.asarray(batch[k])) for k in names)).numpy()
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-5)

@@ -54,7 +54,7 @@ class DictEncoder(nn.Module):
             if key.kind != "image":
                 parts.append(segment)
                 continue
-            img = segment.reshape(len(obs), *key.shape) / 255.0
+            img = segment.reshape(obs.shape[0], *key.shape) / 255.0  # not len(): export keeps B symbolic
             if key.channels_last:
                 img = img.permute(0, 3, 1, 2)
             parts.append(self.images[key.name](img))

@@ -7,7 +7,11 @@ The exported graph is the deterministic policy `tdrl eval` runs — greedy argma
 (DDPG, TD3), tanh(μ_θ(s)) (SAC), argmax / mean (VPG, PPO) — with the observation normaliser and
 the action rescaling baked in: input `obs` (batch, *obs_shape), output `action` (batch,) for
 Discrete or (batch, |A|) for Box actions, the batch axis dynamic. For Atari, `obs` is the stack of
-preprocessed frames tdrl's wrappers produce (uint8, (batch, 4, 84, 84)), not the raw screen.
+preprocessed frames tdrl's wrappers produce (uint8, (batch, 4, 84, 84)), not the raw screen;
+image observations of VPG and PPO are uint8 (batch, C, H, W) as the env gives them. For a Dict
+observation space the graph has one input per key, named as the key, in the space's order: Box
+keys as the env gives them (batch, *shape), Discrete keys as integers (batch,); the graph packs
+them as training did (`tdrl.envs.dict_obs`).
 """
 
 from __future__ import annotations
@@ -128,7 +132,7 @@ class ExportedPolicy(nn.Module):
 # ---- one builder per algorithm --------------------------------------------------------------
 
 
-def _actor_critic(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+def _actor_critic(payload: dict[str, Any]) -> tuple[nn.Module, Any]:
     learner_state, deterministic_actor, squashed_gaussian_actor = _actor_critic_parts()
     cfg = payload["config"]
     state, spaces = learner_state(payload)
@@ -140,27 +144,23 @@ def _actor_critic(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
     else:
         net = deterministic_actor(spaces.obs_dim, spaces.act_dim, hidden)
         net.load_state_dict(state["actor"])
-    shape = tuple(getattr(spaces, "obs_shape", (spaces.obs_dim,)))
-    model = ExportedPolicy(net, rescale=RescaleAction(spaces.act_low, spaces.act_high))
-    return model, torch.zeros((2, *shape), dtype=torch.float32)
+    return ExportedPolicy(net, rescale=RescaleAction(spaces.act_low, spaces.act_high)), spaces
 
 
-def _dqn(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+def _dqn(payload: dict[str, Any]) -> tuple[nn.Module, Any]:
     from tdrl.config import from_dict
 
     config_cls, build_q_network, spaces_cls = _dqn_parts()
     cfg = from_dict(config_cls, payload["config"], source="checkpoint config")
     state = payload["state"].get("agent", payload["state"])  # step_*.pt or best.pt
     spaces = spaces_cls.from_state(state["spaces"])
-    q_net = build_q_network(cfg, spaces.obs_shape, spaces.act_dim)
+    q_net = build_q_network(cfg, spaces.obs_shape, spaces.act_dim, spaces.obs_keys)
     q_net.load_state_dict(state["q_net"])
     # Atari stacks are uint8 frames (the network scales them by 1/255 itself)
-    dtype = getattr(torch, spaces.obs_dtype)
-    model = ExportedPolicy(q_net, flatten=False, argmax=True)  # a = argmax_a Q_φ(s, a)
-    return model, torch.zeros((2, *spaces.obs_shape), dtype=dtype)
+    return ExportedPolicy(q_net, flatten=False, argmax=True), spaces  # a = argmax_a Q_φ(s, a)
 
 
-def _onpolicy(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
+def _onpolicy(payload: dict[str, Any]) -> tuple[nn.Module, Any]:
     spaces_cls, make_policy, rms_from_state = _onpolicy_parts()
     cfg, s = payload["config"], payload["state"]
     spaces = spaces_cls.from_state(s["spaces"])
@@ -170,11 +170,12 @@ def _onpolicy(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
     rms = rms_from_state(s["collector"]["obs_rms"])
     normalize = NormalizeObs(rms.mean, rms.var) if rms is not None else None
     model = ExportedPolicy(_Call(policy, "mode"), normalize=normalize,
+                           flatten=len(spaces.obs_shape) != 3,  # the CNN takes (C, H, W) frames
                            clip=None if spaces.discrete else (spaces.act_low, spaces.act_high))
-    return model, torch.zeros((2, *spaces.obs_shape), dtype=torch.float32)
+    return model, spaces
 
 
-BUILDERS: dict[str, Callable[[dict[str, Any]], tuple[nn.Module, torch.Tensor]]] = {
+BUILDERS: dict[str, Callable[[dict[str, Any]], tuple[nn.Module, Any]]] = {
     "dqn": _dqn, "ddpg": _actor_critic, "td3": _actor_critic, "sac": _actor_critic,
     "vpg": _onpolicy, "ppo": _onpolicy,
 }
@@ -198,15 +199,48 @@ def _float32_products() -> Iterator[None]:
         matmul.fp32_precision = saved
 
 
-def policy_module(payload: dict[str, Any]) -> tuple[nn.Module, torch.Tensor]:
-    """(module: obs batch → env action batch, example obs batch) for a checkpoint payload."""
+class PackKeys(nn.Module):
+    """One tensor per Dict key (the layout's order) → the packed vector → the policy."""
+
+    def __init__(self, layout: tuple[Any, ...], policy: nn.Module):
+        super().__init__()
+        self.layout, self.policy = layout, policy
+        for i, key in enumerate(layout):  # index → one-hot by comparison with start..start+n−1
+            if key.kind == "onehot":
+                self.register_buffer(f"values_{i}", torch.arange(key.size) + key.start)
+
+    def forward(self, *keys: torch.Tensor) -> torch.Tensor:
+        parts = []
+        for i, (key, x) in enumerate(zip(self.layout, keys, strict=True)):
+            if key.kind == "onehot":
+                parts.append((x.reshape(-1, 1).long() == getattr(self, f"values_{i}")).float())
+            else:
+                parts.append(x.reshape(x.shape[0], -1).float())
+        return self.policy(torch.cat(parts, dim=1))
+
+
+def example_inputs(spaces: Any) -> tuple[tuple[torch.Tensor, ...], list[str]]:
+    """A batch of 2 zero observations per graph input, and the inputs' names."""
+    if spaces.obs_keys:
+        dtypes = {"image": torch.uint8, "onehot": torch.int64, "vector": torch.float32}
+        return (tuple(torch.zeros((2, *key.shape), dtype=dtypes[key.kind])
+                      for key in spaces.obs_keys), [key.name for key in spaces.obs_keys])
+    dtype = torch.uint8 if spaces.obs_dtype == "uint8" else torch.float32
+    return (torch.zeros((2, *spaces.obs_shape), dtype=dtype),), ["obs"]
+
+
+def policy_module(payload: dict[str, Any]) -> tuple[nn.Module, tuple[torch.Tensor, ...], list[str]]:
+    """(module: obs batch → env action batch, example inputs, input names) for a checkpoint."""
     algo = payload["algo"]
     if algo in NOT_EXPORTABLE:
         raise UserError(f"{algo} cannot be exported: {NOT_EXPORTABLE[algo]}")
     if algo not in BUILDERS:
         raise UserError(f"no exporter for algorithm '{algo}'; exportable: {', '.join(BUILDERS)}")
-    model, example = BUILDERS[algo](payload)
-    return model.eval().requires_grad_(False), example
+    model, spaces = BUILDERS[algo](payload)
+    if spaces.obs_keys:
+        model = PackKeys(spaces.obs_keys, model)
+    inputs, names = example_inputs(spaces)
+    return model.eval().requires_grad_(False), inputs, names
 
 
 def export_policy(path: str | Path, out: str | Path, fmt: Format = "onnx",
@@ -216,25 +250,31 @@ def export_policy(path: str | Path, out: str | Path, fmt: Format = "onnx",
 
     if fmt not in FORMATS:
         raise UserError(f"unknown export format '{fmt}'; choose one of: {', '.join(FORMATS)}")
-    model, example = policy_module(checkpoint.load(find_checkpoint(path, checkpoint_file)))
+    model, inputs, names = policy_module(checkpoint.load(find_checkpoint(path, checkpoint_file)))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with _float32_products(), torch.no_grad():
         if fmt == "torchscript":
-            _torchscript(model, example, out)
+            _torchscript(model, inputs, out)
         else:
-            _onnx(model, example, out)
+            _onnx(model, inputs, names, out)
     return out
 
 
-def _torchscript(model: nn.Module, example: torch.Tensor, out: Path) -> None:
+def _torchscript(model: nn.Module, inputs: tuple[torch.Tensor, ...], out: Path) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # torch.jit's deprecation notice is not the user's to fix
-        traced = torch.jit.trace(model, (example,), check_trace=False)
+        traced = torch.jit.trace(model, inputs, check_trace=False)
     traced.save(str(out))
 
 
-def _onnx(model: nn.Module, example: torch.Tensor, out: Path) -> None:
+def _batch_axes(model: nn.Module, n: int, batch: Any) -> tuple[Any, ...]:
+    """Axis 0 of every input is the batch; PackKeys takes its inputs as one *keys argument."""
+    axes = tuple({0: batch} for _ in range(n))
+    return (axes,) if isinstance(model, PackKeys) else axes
+
+
+def _onnx(model: nn.Module, inputs: tuple[torch.Tensor, ...], names: list[str], out: Path) -> None:
     for name in ("onnx", "onnxscript"):  # the torch.export-based exporter writes through both
         try:
             __import__(name)
@@ -249,10 +289,10 @@ def _onnx(model: nn.Module, example: torch.Tensor, out: Path) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            program = torch.onnx.export(model, (example,), input_names=["obs"],
+            program = torch.onnx.export(model, inputs, input_names=names,
                                         output_names=["action"],
-                                        dynamic_shapes={"obs": {0: batch}}, dynamo=True,
-                                        verbose=False, report=False)
+                                        dynamic_shapes=_batch_axes(model, len(inputs), batch),
+                                        dynamo=True, verbose=False, report=False)
     finally:
         onnx_logger.setLevel(level)
     program.save(str(out))
