@@ -119,6 +119,19 @@ def test_resumed_group_equals_uninterrupted(algo: str, tmp_path: Path) -> None:
                 assert rows_a[step].get(col) == rows_b[step].get(col), (step, col)
 
 
+def test_group_resumes_from_the_newest_step_every_seed_has(tmp_path: Path) -> None:
+    # a kill while the group wrote its checkpoints: seed 3 lacks the newest one
+    kw = {"eval_episodes": 0, "checkpoint_every": 160}
+    full = _group("sac", (0, 3), tmp_path / "full", total_steps=400, **kw)
+    _group("sac", (0, 3), tmp_path / "part", total_steps=300, **kw)
+    (tmp_path / "part" / "seed_3" / "checkpoints" / "step_0000000300.pt").unlink()
+    resumed = resume_seeds(tmp_path / "part", total_steps=400, progress=False, verbose=False)
+    for a_run, b_run in zip(full, resumed, strict=True):
+        a, b = _learner(a_run.run_dir), _learner(b_run.run_dir)
+        for name, t in a["learner"]["actor"].items():
+            assert torch.equal(t, b["learner"]["actor"][name]), name
+
+
 @pytest.mark.parametrize("args, words", [
     (["sac", "--seeds", "3-1"], "--seeds takes a range"),
     (["sac", "--seeds", "x"], "--seeds takes a range"),

@@ -21,6 +21,7 @@ seeding, as there); its noise draws differ from that run's, which uses torch's g
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -232,7 +233,8 @@ def train_seeds(cfgs: Sequence[ActorCriticConfig], runs: Sequence[Run], group_di
             if stopping is not None:  # SIGINT / SIGTERM: every seed checkpoints, then stop
                 for loop in loops:
                     loop.run_.save_checkpoint(loop.step, loop.state())
-                signum = stopping.signals.received or 2
-                raise Interrupted(f"signal {signum} at step {lead.step}: saved every seed; "
-                                  f"continue with: tdrl train --resume {group_dir}", signum)
+                signum = stopping.signals.received or signal.SIGINT
+                raise Interrupted(f"{signal.Signals(signum).name} at step {lead.step}: saved "
+                                  f"every seed; continue with: tdrl train --resume {group_dir}",
+                                  signum)
         return [loop.finish() for loop in loops]
