@@ -41,7 +41,7 @@ def _rows(run_dir: Path) -> dict[int, dict[str, str]]:
         return {int(r["step"]): r for r in csv.DictReader(f)}
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
 def test_seed_does_not_depend_on_the_other_seeds(algo: str, tmp_path: Path) -> None:
     alone = _group(algo, (3,), tmp_path / "alone", total_steps=400)[0]
     among = _group(algo, (0, 3, 5), tmp_path / "among", total_steps=400)
@@ -70,7 +70,7 @@ def test_seed_does_not_depend_on_the_other_seeds(algo: str, tmp_path: Path) -> N
     assert (c["learner"]["actor"][w] - b["learner"]["actor"][w]).abs().max() > 1e-2
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
 def test_seed_starts_as_its_single_seed_run(algo: str, tmp_path: Path) -> None:
     # no update (learning_starts > total_steps): the networks are the initial ones and D holds
     # the uniform actions; both must be the single-seed run's, bit for bit
@@ -99,7 +99,7 @@ def test_seed_run_dir_evaluates_like_any_run(tmp_path: Path) -> None:
     assert main(["eval", str(results[0].run_dir), "--episodes", "1", "--json"]) == 0
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
 def test_resumed_group_equals_uninterrupted(algo: str, tmp_path: Path) -> None:
     kw = {"eval_episodes": 0, "checkpoint_every": 160}
     full = _group(algo, (0, 3), tmp_path / "full", total_steps=480, **kw)

@@ -25,7 +25,7 @@ from tdrl.utils import set_threads
 
 GROUP_FILE = "group.yaml"
 # the algorithms whose module has `train_seeds` (a stacked learner)
-MULTISEED_ALGOS = ("sac", "td3")
+MULTISEED_ALGOS = ("sac", "td3", "ddpg")
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -38,7 +38,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 def _check_algo(algo: str) -> AlgoSpec:
     spec = get_algo(algo)
     if algo not in MULTISEED_ALGOS:
-        raise UserError(f"--seeds trains {' and '.join(MULTISEED_ALGOS)} in one process, not "
+        raise UserError(f"--seeds trains {', '.join(MULTISEED_ALGOS)} in one process, not "
                         f"{algo}; train {algo} one seed at a time with --seed N (or use "
                         f"`tdrl sweep {algo} --seeds ...`)")
     return spec

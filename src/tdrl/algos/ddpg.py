@@ -13,7 +13,9 @@ action range. Exploration noise is Gaussian as in the lecture (the paper used Or
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,9 +25,18 @@ from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.fast import adam, descend, maybe_compile
+from tdrl.loops import multiseed
 from tdrl.loops.actor_critic import learner_state, train_actor_critic
 from tdrl.loops.offpolicy import tensor_policy
-from tdrl.nets import QEnsemble, deterministic_actor, frozen_copy, polyak_update
+from tdrl.nets import (
+    QEnsemble,
+    StackedMLP,
+    StackedNets,
+    StackedQEnsemble,
+    deterministic_actor,
+    frozen_copy,
+    polyak_update,
+)
 from tdrl.policy import gaussian_exploration
 from tdrl.replay import Batch
 from tdrl.run import Run
@@ -36,18 +47,21 @@ from tdrl.run import Run
 def ddpg_target(rew: torch.Tensor, terminated: torch.Tensor, q_targ_next: torch.Tensor,
                 gamma: float) -> torch.Tensor:
     """Line 12: y = r + γ (1 − d) Q_φtarg(s', μ_θtarg(s')); d = terminated only (truncation
-    bootstraps). All (B,)."""
+    bootstraps). All (..., B), a leading dimension being one agent per seed
+    (`tdrl.loops.multiseed`)."""
     return rew + gamma * (1.0 - terminated) * q_targ_next
 
 
 def q_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Line 13: mean-squared Bellman error 1/|B| Σ (Q_φ(s, a) − y)²; q: (B,), y: (B,)."""
-    return ((q - y) ** 2).mean()
+    """Line 13: mean-squared Bellman error 1/|B| Σ (Q_φ(s, a) − y)²; q, y: (..., B) → (...),
+    one loss per seed."""
+    return ((q - y) ** 2).mean(dim=-1)
 
 
 def pi_loss(q_pi: torch.Tensor) -> torch.Tensor:
-    """Line 14 as a loss to minimise: −1/|B| Σ Q_φ(s, μ_θ(s)) (descent on it = ascent on Q)."""
-    return -q_pi.mean()
+    """Line 14 as a loss to minimise: −1/|B| Σ Q_φ(s, μ_θ(s)) (descent on it = ascent on Q);
+    q_pi: (..., B) → (...)."""
+    return -q_pi.mean(dim=-1)
 
 
 # ---- config ------------------------------------------------------------------------------
@@ -69,13 +83,23 @@ class Config(ActorCriticConfig):
 
 
 class DDPG:
-    """μ_θ, Q_φ, their targets and optimisers; `update` is lines 11–15 on one batch."""
+    """μ_θ, Q_φ, their targets and optimisers; `update` is lines 11–15 on one batch.
 
-    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu"):
+    `tdrl.loops.multiseed` passes K seeds' networks stacked (`stacked`): every tensor then has a
+    leading seed dimension, ε comes from one generator per seed (`randn_like`), and each loss is
+    one value per seed whose sum is descended (seeds share no parameter)."""
+
+    def __init__(self, cfg: Config, spaces: Spaces, device: torch.device | str = "cpu",
+                 stacked: StackedNets | None = None):
         self.cfg = cfg
-        self.actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, cfg.actor_hidden)
-        self.actor.to(device)
-        self.critic = QEnsemble(1, spaces.obs_dim, spaces.act_dim, cfg.critic_hidden).to(device)
+        if stacked is None:
+            self.actor: Any = deterministic_actor(spaces.obs_dim, spaces.act_dim,
+                                                  cfg.actor_hidden).to(device)
+            self.critic: Any = QEnsemble(1, spaces.obs_dim, spaces.act_dim,
+                                         cfg.critic_hidden).to(device)
+            self.randn_like: Callable[[torch.Tensor], torch.Tensor] = torch.randn_like
+        else:
+            self.actor, self.critic, _, self.randn_like = stacked
         self.actor_targ = frozen_copy(self.actor)  # line 2: θ_targ ← θ, φ_targ ← φ
         self.critic_targ = frozen_copy(self.critic)
         self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
@@ -86,33 +110,33 @@ class DDPG:
     def explore(self, obs: torch.Tensor) -> torch.Tensor:
         """Line 4: a = clip(μ_θ(s) + ε, −1, 1), ε ~ N(0, σ)."""
         mu = self.actor(obs)
-        return (mu + self.cfg.action_noise * torch.randn_like(mu)).clamp(-1.0, 1.0)
+        return (mu + self.cfg.action_noise * self.randn_like(mu)).clamp(-1.0, 1.0)
 
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         return self.actor(obs)
 
     def compute_q_loss(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():  # y is a fixed regression target: no gradient through the targets
-            q_targ_next = self.critic_targ(b.next_obs, self.actor_targ(b.next_obs))[0]  # (B,)
+            q_targ_next = self.critic_targ(b.next_obs, self.actor_targ(b.next_obs))[..., 0, :]
             y = ddpg_target(b.rew, b.terminated, q_targ_next, self.cfg.gamma)
-        q = self.critic(b.obs, b.act)[0]  # (B,)
+        q = self.critic(b.obs, b.act)[..., 0, :]  # (B,) or, stacked, (K, B)
         return q_loss(q, y), q.detach()
 
     def compute_pi_loss(self, obs: torch.Tensor) -> torch.Tensor:
-        return pi_loss(self.critic(obs, self.actor(obs))[0])
+        return pi_loss(self.critic(obs, self.actor(obs))[..., 0, :])
 
     def q_step(self, b: Batch) -> dict[str, torch.Tensor]:
         """Lines 12–13: target y and one descent step on the MSBE (touches only φ)."""
         loss_q, q = self._q_loss(b)
-        descend(self.critic_opt, loss_q)
-        return {"loss/q": loss_q.detach(), "debug/q_mean": q.mean()}
+        descend(self.critic_opt, loss_q.sum())
+        return {"loss/q": loss_q.detach(), "debug/q_mean": q.mean(dim=-1)}
 
     def pi_step(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
         """Line 14: one ascent step on Q_φ(s, μ_θ(s)) (touches only θ)."""
         # freeze Q_φ so the policy step computes (and changes) no critic gradient
         self.critic.requires_grad_(False)
         loss_pi = self._pi_loss(obs)
-        descend(self.actor_opt, loss_pi)
+        descend(self.actor_opt, loss_pi.sum())
         self.critic.requires_grad_(True)
         return {"loss/pi": loss_pi.detach()}
 
@@ -139,6 +163,22 @@ class DDPG:
 
 def train(cfg: Config, run: Run) -> dict[str, Any]:
     return train_actor_critic(cfg, run, lambda spaces, device: DDPG(cfg, spaces, device))
+
+
+def stack_seeds(learners: Sequence[DDPG], spaces: Spaces,
+                randn_like: Callable[[torch.Tensor], torch.Tensor]) -> DDPG:
+    """One DDPG over K seeds' agents (`tdrl.loops.multiseed`), their networks stacked."""
+    nets = StackedNets(StackedMLP([a.actor for a in learners]),
+                       StackedQEnsemble([a.critic for a in learners]), None, randn_like)
+    device = next(learners[0].actor.parameters()).device
+    return DDPG(learners[0].cfg, spaces, device, stacked=nets)
+
+
+def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) -> list[dict[str, Any]]:
+    """`tdrl train ddpg --seeds 0-7`: the seeds in one process, networks stacked."""
+    return multiseed.train_seeds(cfgs, runs, group_dir,
+                                 lambda cfg: lambda spaces, device: DDPG(cfg, spaces, device),
+                                 stack_seeds, cfgs[0].update_every)
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:

@@ -1,4 +1,4 @@
-"""Many seeds in one process: K independent SAC or TD3 agents whose parameters are stacked along a
+"""Many seeds in one process: K independent SAC, TD3 or DDPG agents whose parameters are stacked along a
 leading seed dimension, so that each layer of all K networks is one batched product
 (`tdrl.nets.StackedLinear`, `StackedQEnsemble`) instead of K small ones.
 
