@@ -97,6 +97,8 @@ def test_seed_run_dir_evaluates_like_any_run(tmp_path: Path) -> None:
         # the deterministic policy the group evaluated is the one its checkpoint holds
         assert out["return_mean"] == pytest.approx(result.summary["eval_return_mean"], abs=1e-6)
     assert main(["eval", str(results[0].run_dir), "--episodes", "1", "--json"]) == 0
+    # a seed alone would continue with other noise draws than its group: refused
+    assert main(["train", "--resume", str(results[0].run_dir)]) == 2
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
@@ -137,6 +139,7 @@ def test_group_resumes_from_the_newest_step_every_seed_has(tmp_path: Path) -> No
     (["sac", "--seeds", "x"], "--seeds takes a range"),
     (["dqn", "--env", "CartPole-v1", "--seeds", "0-1"], "train dqn one seed at a time"),
     (["sac", "--seed", "1", "--seeds", "0-1"], "either --seed N"),
+    (["td3", "--seeds", "0-1", "--num-envs", "2"], "drop --num-envs"),
 ])
 def test_bad_seeds_are_one_line_and_exit_2(args: list[str], words: str, tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:

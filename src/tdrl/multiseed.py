@@ -18,7 +18,7 @@ from tdrl import checkpoint
 from tdrl.api import TrainResult, resolve_config
 from tdrl.config import from_dict, load_yaml, save_yaml
 from tdrl.envs import check_custom_env
-from tdrl.errors import CheckpointError, UserError
+from tdrl.errors import CheckpointError, ConfigError, UserError
 from tdrl.registry import AlgoSpec, get_algo
 from tdrl.run import Run, read_run_config
 from tdrl.utils import set_threads
@@ -84,6 +84,8 @@ def train_seeds(algo: str, env: Any = None, seeds: tuple[int, ...] | str = (0,),
     notes: list[str] = []
     cfg = resolve_config(algo, env, config, use_preset=use_preset, notes=notes, **overrides)
     check_custom_env(cfg.env, cfg.env_kwargs)
+    if cfg.num_envs != 1:  # before any dir exists
+        raise ConfigError("--seeds gives each seed one env; drop --num-envs")
     group_dir = Path(run_dir) if run_dir is not None else default_group_dir(algo, cfg.env, seeds)
     if is_group_dir(group_dir) or (group_dir / "config.yaml").exists():
         raise UserError(f"'{group_dir}' already holds a run; pass --resume {group_dir} to "
