@@ -2,6 +2,13 @@
 
     OMP_NUM_THREADS=1 python benchmarks/ppo_vs_sb3.py --envs CartPole-v1 HalfCheetah-v5 \
         --steps 100000 20000 --seeds 0 --out benchmarks/ppo_vs_sb3.json
+    OMP_NUM_THREADS=1 python benchmarks/ppo_vs_sb3.py --envs ALE/Pong-v5 --steps 8192 \
+        --seeds 0 1 --episodes 0 --record
+
+Atari ids run the PPO Atari preset on both sides: the same preprocessing (frame skip 4 in the
+wrapper, so the ALE env's own frameskip 1 and no sticky actions, 84×84 grey, 4 frames, a lost
+life terminal, rewards clipped), and SB3's CnnPolicy with share_features_extractor=False, so
+that policy and value each have their own Nature CNN as tdrl's have.
 
 For each env and seed the two libraries train back to back (interleaved, so a neighbour's load
 on a shared CPU hits both alike), each with one torch thread, from the rl-baselines3-zoo preset
@@ -40,7 +47,8 @@ def tdrl_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any
                             verbose=False, total_steps=steps, seed=seed, eval_episodes=0,
                             eval_every=0, checkpoint_every=0)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-        ev = tdrl.evaluate(result.run_dir, episodes=episodes, seed=1000 + seed)
+        ev = (tdrl.evaluate(result.run_dir, episodes=episodes, seed=1000 + seed) if episodes
+              else {"return_mean": float("nan"), "return_std": float("nan")})
     done = result.summary["updates"] * result.config.n_steps * result.config.num_envs
     return {"sps": done / seconds, "seconds": seconds, "cpu_sps": done / cpu, "cpu_seconds": cpu,
             "steps_done": done, "eval_return": ev["return_mean"],
@@ -53,9 +61,17 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
     from stable_baselines3.common.vec_env import VecNormalize
 
     cfg = tdrl.api.resolve_config("ppo", env_id)
+    atari = env_id.startswith("ALE/")
     # like tdrl.train: envs and networks are built inside the timer
     t0, c0 = time.perf_counter(), time.process_time()
-    envs = make_vec_env(env_id, n_envs=cfg.num_envs, seed=seed)
+    if atari:
+        from stable_baselines3.common.env_util import make_atari_env
+        from stable_baselines3.common.vec_env import VecFrameStack
+
+        envs = VecFrameStack(make_atari_env(env_id, n_envs=cfg.num_envs, seed=seed, env_kwargs={
+            "frameskip": 1, "repeat_action_probability": 0.0}), 4)
+    else:
+        envs = make_vec_env(env_id, n_envs=cfg.num_envs, seed=seed)
     if cfg.normalize_obs or cfg.normalize_reward:
         envs = VecNormalize(envs, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward,
                             gamma=cfg.gamma)
@@ -64,28 +80,33 @@ def sb3_run(env_id: str, steps: int, seed: int, episodes: int) -> dict[str, Any]
         return (lambda remaining: value * remaining) if anneal else value
 
     activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[cfg.activation]
-    model = PPO("MlpPolicy", envs, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+    policy_kwargs: dict[str, Any] = (
+        {"share_features_extractor": False, "ortho_init": cfg.ortho_init} if atari else {
+            "net_arch": {"pi": list(cfg.hidden), "vf": list(cfg.hidden)},
+            "activation_fn": activation, "ortho_init": cfg.ortho_init,
+            "log_std_init": cfg.log_std_init})
+    model = PPO("CnnPolicy" if atari else "MlpPolicy", envs, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                 n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                 clip_range=schedule(cfg.clip_range, cfg.anneal_clip),
                 clip_range_vf=cfg.clip_range_vf, ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef,
                 max_grad_norm=cfg.max_grad_norm if cfg.max_grad_norm is not None else 1e9,
                 learning_rate=schedule(cfg.lr, cfg.anneal_lr),
                 normalize_advantage=cfg.normalize_advantage, seed=seed, device="cpu",
-                verbose=0, policy_kwargs={
-                    "net_arch": {"pi": list(cfg.hidden), "vf": list(cfg.hidden)},
-                    "activation_fn": activation, "ortho_init": cfg.ortho_init,
-                    "log_std_init": cfg.log_std_init})
+                verbose=0, policy_kwargs=policy_kwargs)
     model.learn(total_timesteps=steps)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     norm = envs if isinstance(envs, VecNormalize) else None
+    done = int(model.num_timesteps)  # SB3 rounds the step count up to whole rollouts, as tdrl
+    if episodes == 0:
+        return {"sps": done / seconds, "seconds": seconds, "cpu_sps": done / cpu,
+                "cpu_seconds": cpu, "steps_done": done, "eval_return": float("nan"),
+                "eval_std": float("nan")}
 
     def policy(obs: Any) -> Any:
         x = norm.normalize_obs(obs[None]) if norm is not None and cfg.normalize_obs else obs[None]
         return model.predict(x, deterministic=True)[0][0]
 
     ev = evaluate_policy(make_env(env_id), policy, episodes, seed=1000 + seed)
-    # SB3 rounds the step count up to whole rollouts, as tdrl does
-    done = int(model.num_timesteps)
     return {"sps": done / seconds, "seconds": seconds, "cpu_sps": done / cpu, "cpu_seconds": cpu,
             "steps_done": done, "eval_return": ev["return_mean"], "eval_std": ev["return_std"]}
 
@@ -131,7 +152,7 @@ def main() -> None:
             from records import command_line, write_record  # benchmarks/ is the script's dir
 
             print("wrote", write_record(
-                "pg", f"ppo_speed_vs_sb3_{env_id.split('-')[0].lower()}",
+                "pg", f"ppo_speed_vs_sb3_{env_id.split('-')[0].lower().replace('ale/', '')}",
                 title=f"PPO vs SB3 PPO, {env_id}, preset hyper-parameters",
                 metric="speed ratio tdrl / SB3 (env steps/s, wall)", value=round(float(ts / ss), 2),
                 seeds=list(ns.seeds), n_episodes=ns.episodes, command=command_line(),
