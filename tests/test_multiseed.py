@@ -99,6 +99,9 @@ def test_seed_run_dir_evaluates_like_any_run(tmp_path: Path) -> None:
     assert main(["eval", str(results[0].run_dir), "--episodes", "1", "--json"]) == 0
     # a seed alone would continue with other noise draws than its group: refused
     assert main(["train", "--resume", str(results[0].run_dir)]) == 2
+    assert main(["eval", str(tmp_path / "g")]) == 2  # names a seed dir to evaluate instead
+    assert main(["plot", str(tmp_path / "g")]) == 0  # the group's seeds, shaded
+    assert (tmp_path / "g" / "learning_curves.png").is_file()
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])

@@ -182,6 +182,12 @@ def cmd_eval(argv: list[str]) -> int:
     p.add_argument("--video", type=Path, metavar="DIR", help="record every episode as MP4 into DIR")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     ns = p.parse_args(argv)
+    from tdrl.multiseed import is_group_dir, read_group
+
+    if is_group_dir(ns.path):
+        first = read_group(ns.path)[1][0]
+        raise UserError(f"'{ns.path}' holds a group of seeds; evaluate one of them, e.g. "
+                        f"tdrl eval {Path(ns.path) / f'seed_{first}'}")
     if ns.split is not None:
         ns.env_kwargs = {**ns.env_kwargs, "split": ns.split}
     if ns.objects is not None:
@@ -213,8 +219,15 @@ def cmd_plot(argv: list[str]) -> int:
     p.add_argument("--metric", help="column of metrics.csv (default: eval/return_mean, "
                    "train/episode_return or dp/bellman_residual, whichever exists)")
     ns = p.parse_args(argv)
-    out = ns.out or (ns.run_dirs[0] / "learning_curve.png" if len(ns.run_dirs) == 1
-                     else Path("learning_curves.png"))
+    from tdrl.multiseed import is_group_dir, read_group, seed_dir
+
+    groups = [d for d in ns.run_dirs if is_group_dir(d)]
+    default_out = groups[0] / "learning_curves.png" if ns.run_dirs == groups[:1] else None
+    # a group of seeds (`train --seeds`) stands for its seeds' run dirs
+    ns.run_dirs = [r for d in ns.run_dirs
+                   for r in ([seed_dir(d, s) for s in read_group(d)[1]] if d in groups else [d])]
+    out = ns.out or default_out or (ns.run_dirs[0] / "learning_curve.png"
+                                    if len(ns.run_dirs) == 1 else Path("learning_curves.png"))
     print(f"wrote {plot_learning_curves(ns.run_dirs, out, ns.metric)}")
     return 0
 
