@@ -14,6 +14,7 @@ themselves. So:
   of tensors, or a Python loop over the public per-tensor ops where those are missing.
 - `FlatParameters` gives an optimiser one flat tensor instead of many small ones.
 - `maybe_compile` wraps `torch.compile` when a config asks for it.
+- `keep_heap_memory` keeps large freed blocks in glibc's heap (many seeds' stacked tensors).
 
 `AVAILABLE` says which private entry points this torch build has; tests/test_fast.py checks
 that each fast path equals its fallback bit for bit.
@@ -218,6 +219,29 @@ class FlatParameters:
         norm = torch.linalg.vector_norm(grad)
         grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
         return norm
+
+
+# ---- memory --------------------------------------------------------------------------------
+
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_heap_memory() -> bool:
+    """Ask glibc's malloc to serve blocks up to 32 MB from its heap and to keep freed memory
+    instead of mapping fresh pages from the OS for every large tensor and unmapping them when it
+    is freed. Many seeds' stacked activations are several MB each (K seeds × 2 critics × batch
+    256 × 256 floats), and fresh pages cost a page fault per 4 KB at their first write: about
+    a fifth of a K = 8 SAC update on one core. Process-wide, changes no number, and the memory
+    stays with the process for its next tensors; False (nothing done) where the C library has
+    no mallopt (not glibc)."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, 32 << 20)) and bool(mallopt(_M_TRIM_THRESHOLD, 1 << 30))
 
 
 # ---- compiled functions --------------------------------------------------------------------

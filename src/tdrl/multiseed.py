@@ -19,6 +19,7 @@ from tdrl.api import TrainResult, resolve_config
 from tdrl.config import from_dict, load_yaml, save_yaml
 from tdrl.envs import check_custom_env
 from tdrl.errors import CheckpointError, ConfigError, UserError
+from tdrl.fast import keep_heap_memory
 from tdrl.registry import AlgoSpec, get_algo
 from tdrl.run import Run, read_run_config
 from tdrl.utils import set_threads
@@ -168,6 +169,7 @@ def _intact(path: Path) -> bool:
 def _train(spec: AlgoSpec, cfgs: list[Any], runs: list[Run], group_dir: Path
            ) -> list[TrainResult]:
     set_threads(getattr(cfgs[0], "threads", 1))
+    keep_heap_memory()  # stacked activations are MB each: no page faults for every new one
     try:
         summaries = spec.load_module().train_seeds(cfgs, runs, group_dir)
     except KeyboardInterrupt:
