@@ -9,7 +9,9 @@ Measured per run, from the first seed's metrics.csv between the first log row af
 `learning_starts` and the last one: aggregate env steps/s = K × steps / wall seconds, and the
 same per second of this process's CPU time (what other jobs on a shared machine barely move;
 the ratio reported uses it). Each run takes about `--seed-steps` seed-steps after learning
-starts (at least `--min-steps` steps), so that every K costs about the same time.
+starts (at least `--min-steps` steps), so that every K costs about the same time. Every run,
+the single-seed ones included, has glibc keep freed memory (`tdrl.fast.keep_heap_memory`, which
+`--seeds` sets), so the allocator is the same on both sides.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/multiseed_scaling.py --record
 """
@@ -28,6 +30,7 @@ from typing import Any
 import torch
 
 import tdrl
+from tdrl.fast import keep_heap_memory
 from tdrl.multiseed import train_seeds
 from tdrl.utils import resolve_precision
 
@@ -125,6 +128,8 @@ def main() -> None:
     p.add_argument("--record", action="store_true", help="write benchmarks/results/multiseed/")
     ns = p.parse_args()
     torch.set_num_threads(1)
+    # `--seeds` sets it; set for every run here, so the single-seed baseline has it too
+    heap = keep_heap_memory()
     precision = resolve_precision("auto", torch.device("cpu"))
     t_start = time.perf_counter()
     kernels = {f"k{k}_{'x'.join(map(str, h))}": critic_step_ms(k, h)
@@ -171,7 +176,7 @@ def main() -> None:
                            "single_seed_sps_wall": round(single_wall, 1),
                            "ratio_wall": round(pt["sps_wall"] / single_wall, 2),
                            "precision": precision, "networks": "256x256, batch 256",
-                           "threads": 1})
+                           "threads": 1, "keep_heap_memory": heap})
             print(f"{algo}: {time.perf_counter() - t_algo:.0f} s")
     print(f"total {time.perf_counter() - t_start:.0f} s")
 
