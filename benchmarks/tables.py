@@ -60,7 +60,8 @@ GROUP_PAGES = {"dqn": "results/dqn.md", "offpolicy": "results/offpolicy.md", "pg
                "ga_ddpg": "results/ga_ddpg.md", "grasp_env": "grasping.md", "grasp": "grasping.md",
                "tabular": "tabular.md", "multiseed": "multiseed.md"}
 GROUP_TITLES = {"tabular": "Tabular methods", "dqn": "DQN", "offpolicy": "DDPG, TD3, SAC",
-                "pg": "Policy gradients (VPG, PPO)", "grasp_env": "Grasping environment and expert",
+                "pg": "Policy gradients (VPG, PPO)", "speed": "Speed against Stable-Baselines3",
+                "grasp_env": "Grasping environment and expert",
                 "grasp": "Grasping variants (object motion, object sets)", "ga_ddpg": "GA-DDPG",
                 "sweep": "Hyper-parameter sweeps", "multiseed": "Many seeds in one process"}
 
