@@ -77,14 +77,14 @@ def run_seed(variant: str, seed: int, runs: Path) -> None:
 def record(variant: str, seeds: list[int], runs: Path) -> None:
     """One record per object motion: mean ± s.e. over seeds of the 200-episode success rates."""
     for motion in EVALS:
-        rates, walls, per_seed = [], [], {}
+        rates, walls, runs_info = [], [], {}
         for seed in seeds:
             run = runs / f"{variant}_s{seed}"
             result = json.loads(Path(f"{run}.{motion}.json").read_text())
             wall = json.loads(Path(f"{run}.walls.json").read_text())
             rates.append(float(result["success_rate"]))
             walls.append(wall["train"] + wall[motion])
-            per_seed[str(seed)] = {"success_rate": rates[-1], "train_wall_s": round(wall["train"], 1),
+            runs_info[str(seed)] = {"success_rate": rates[-1], "train_wall_s": round(wall["train"], 1),
                                    "eval_wall_s": round(wall[motion], 1),
                                    "successes": result["successes"]}
         mean = sum(rates) / len(rates)
@@ -99,7 +99,7 @@ def record(variant: str, seeds: list[int], runs: Path) -> None:
                      title=f"{VARIANTS[variant][0]}, {where} objects, test split",
                      metric="success_rate", value=mean, se=se, seeds=seeds, n_episodes=200,
                      command=command, wall_s=round(sum(walls), 1),
-                     extra={"per_seed": per_seed, "se_over": "seeds",
+                     extra={"per_seed": rates, "runs": runs_info, "se_over": "seeds",
                             "init": "pretrained/ga_ddpg", "preset": PRESET,
                             "episode_seeds": "tdrl.evaluation.episode_seed(0, i, stream=1)"})
         print(f"{variant} {motion}: {100 * mean:.1f}% ± {100 * (se or 0):.1f} over seeds {seeds}")
