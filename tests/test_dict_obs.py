@@ -71,9 +71,6 @@ def test_spaces_keep_the_layout_through_a_checkpoint_and_vector_envs() -> None:
                           actions="either", observations="any")
     assert [k.name for k in spaces.image_keys] == ["image"] and spaces.obs_shape == (3894,)
     assert Spaces.from_state(spaces.as_state()) == spaces
-    with pytest.raises(UserError, match="sac takes vector observations; the Dict key"):
-        check_spaces(envs.single_observation_space, envs.single_action_space, "sac", "pg",
-                     actions="box")
     env = PackDictObservation(gym.make("tdrl/PointGoal-v0"))
     obs, _ = env.reset(seed=0)
     assert obs.shape == (6,) and env.observation_space.contains(obs)
@@ -124,9 +121,65 @@ def test_image_keys_train_evaluate_and_load_as_dicts_and_batches(tmp_path: Path)
         assert tdrl.evaluate(run.run_dir, episodes=2)["episodes"] == 2
 
 
-def test_sac_on_image_keys_is_one_line_exit_2(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+def test_actor_critics_send_image_keys_through_their_own_cnns(algo: str, tmp_path: Path) -> None:
+    """Actor and each critic read the image through a CNN of their own; the critics' CNNs
+    learn from the TD loss (they move), and the loaded policy takes the raw dict."""
+    import dataclasses
+
+    from tdrl.algos import ddpg, sac, td3
+
+    module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algo]
+    envs = make_vec_env("tdrl/PointGoal-v0", 1, {"image": True})
+    spaces = check_spaces(envs.single_observation_space, envs.single_action_space, algo, "pg",
+                          actions="box")
+    cfg = dataclasses.replace(module.Config(), actor_hidden=(16,), critic_hidden=(16,))
+    learner = {"sac": sac.SAC, "td3": td3.TD3, "ddpg": ddpg.DDPG}[algo](cfg, spaces)
+    n_critics = 1 if algo == "ddpg" else 2
+    assert len(learner.critic.encoders) == n_critics
+    before = [e.images["image"][1].weight.clone() for e in learner.critic.encoders]
+    from tdrl.replay import ReplayBuffer
+
+    buffer = ReplayBuffer(64, (spaces.obs_dim,), (2,), seed=0)
+    obs, _ = envs.reset(seed=0)
+    for _ in range(64):
+        act = np.random.default_rng(0).uniform(-1, 1, (1, 2)).astype(np.float32)
+        nxt, rew, term, _, _ = envs.step(act)
+        buffer.add(obs, act, rew, nxt, term)
+        obs = nxt
+    for _ in range(2):
+        learner.update(buffer.sample(16))
+    for b, e in zip(before, learner.critic.encoders, strict=True):
+        assert not torch.equal(b, e.images["image"][1].weight)
+    run = tdrl.train(algo, "tdrl/PointGoal-v0", run_dir=tmp_path / algo,
+                     env_kwargs={"image": True}, total_steps=120, learning_starts=60,
+                     batch_size=8, buffer_size=200, actor_hidden=(16,), critic_hidden=(16,),
+                     eval_episodes=1,
+                     **QUIET)
+    _, _, policy = tdrl.load(run.run_dir)
+    obs = gym.make("tdrl/PointGoal-v0", image=True).reset(seed=0)[0]
+    assert np.asarray(policy(obs)).shape == (2,)
+
+
+def test_stacked_seeds_refuse_image_keys_in_one_line(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     code = main(["train", "sac", "--env", "tdrl/PointGoal-v0", "--env-kwargs", "image=true",
-                 "--total-steps", "100", "--learning-starts", "50", "--run-dir",
-                 str(tmp_path / "r")])
+                 "--seeds", "0-1", "--total-steps", "100", "--learning-starts", "50",
+                 "--buffer-size", "300", "--batch-size", "8", "--run-dir", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "images: use ppo, vpg or dqn" in err[0], err
+    assert code == 2 and len(err) == 1 and "image keys" in err[0], err
+
+
+def test_a_buffer_larger_than_the_memory_is_one_line_before_any_allocation(tmp_path: Path,
+                                                                          capsys) -> None:  # type: ignore[no-untyped-def]
+    """SAC's default 1M transitions of a 36×36×3 image key would need 31 GB."""
+    from tdrl.replay.uniform import physical_memory
+
+    total = physical_memory()
+    if total is None:
+        pytest.skip("the OS does not report its memory")
+    capacity = int(total / (2 * 4 * 3894)) + 1  # more than all of it
+    code = main(["train", "sac", "--env", "tdrl/PointGoal-v0", "--env-kwargs", "image=true",
+                 "--buffer-size", str(capacity), "--total-steps", "100",
+                 "--learning-starts", "50", "--run-dir", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "pass --buffer-size" in err[0], err

@@ -138,11 +138,11 @@ def _actor_critic(payload: dict[str, Any]) -> tuple[nn.Module, Any]:
     state, spaces = learner_state(payload)
     hidden = tuple(cfg["actor_hidden"])
     if payload["algo"] == "sac":
-        actor = squashed_gaussian_actor(spaces.obs_dim, spaces.act_dim, hidden)
+        actor = squashed_gaussian_actor(spaces.obs_dim, spaces.act_dim, hidden, spaces.obs_keys)
         actor.load_state_dict(state["actor"])
         net: nn.Module = _Call(actor, "mean_action")  # tanh(μ_θ(s))
     else:
-        net = deterministic_actor(spaces.obs_dim, spaces.act_dim, hidden)
+        net = deterministic_actor(spaces.obs_dim, spaces.act_dim, hidden, spaces.obs_keys)
         net.load_state_dict(state["actor"])
     return ExportedPolicy(net, rescale=RescaleAction(spaces.act_low, spaces.act_high)), spaces
 

@@ -13,6 +13,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from tdrl import fast
+from tdrl.encoders import DictEncoder
+from tdrl.envs.dict_obs import ObsKey
 
 # fp32_precision is "bf16" inside tdrl.utils.matmul_precision("bf16") blocks
 _MKLDNN_MATMUL = torch.backends.mkldnn.matmul
@@ -92,9 +94,20 @@ def relu_inplace() -> nn.Module:
     return nn.ReLU(inplace=True)
 
 
-def deterministic_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
-    """μ_θ(s) ∈ [-1, 1]^|A| (tanh output, rescaled to the env's bounds outside)."""
+def deterministic_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                        keys: tuple[ObsKey, ...] = ()) -> nn.Sequential:
+    """μ_θ(s) ∈ [-1, 1]^|A| (tanh output, rescaled to the env's bounds outside); for a packed
+    Dict observation with image keys (`keys`), a CNN per image key first (`DictEncoder`)."""
+    encoder = dict_encoder(keys)
+    if encoder is not None:
+        return nn.Sequential(encoder, mlp([encoder.out_dim, *hidden, act_dim], relu_inplace,
+                                          nn.Tanh))  # type: ignore[arg-type]
     return mlp([obs_dim, *hidden, act_dim], relu_inplace, nn.Tanh)  # type: ignore[arg-type]
+
+
+def dict_encoder(keys: tuple[ObsKey, ...]) -> DictEncoder | None:
+    """A `DictEncoder` when a packed Dict observation has image keys; None: use the vector."""
+    return DictEncoder(keys) if any(key.kind == "image" for key in keys) else None
 
 
 class QEnsemble(nn.Module):
@@ -107,9 +120,14 @@ class QEnsemble(nn.Module):
     gradient). Members are initialised like independent `nn.Linear`s: U(−1/√fan_in, 1/√fan_in).
     """
 
-    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                 keys: tuple[ObsKey, ...] = ()):
         super().__init__()
-        sizes = [obs_dim + act_dim, *hidden, 1]
+        # image keys of a packed Dict observation: each member reads s through its own CNNs
+        encoders = [dict_encoder(keys) for _ in range(n)]
+        self.encoders = nn.ModuleList(e for e in encoders if e is not None)
+        in_dim = self.encoders[0].out_dim if len(self.encoders) else obs_dim
+        sizes = [in_dim + act_dim, *hidden, 1]
         self.n = n
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -122,12 +140,17 @@ class QEnsemble(nn.Module):
     def forward(self, obs: torch.Tensor, act: torch.Tensor,
                 member: int | None = None) -> torch.Tensor:
         """Q_φi(s, a) for every member i (or only `member`): (n, B), or (1, B)."""
-        x = torch.cat([obs, act], dim=-1)  # (B, |S| + |A|)
         weights, biases = list(self.weights), list(self.biases)
         if member is not None:  # TD3's actor only needs Q_φ1: skip the other members' FLOPs
             weights = [w[member:member + 1] for w in weights]
             biases = [b[member:member + 1] for b in biases]
-        h = x.expand(weights[0].shape[0], *x.shape)  # (n, B, d), a view: no copy
+        if len(self.encoders):  # (n, B, features + |A|): every member's own view of s
+            members = [self.encoders[member]] if member is not None else list(self.encoders)
+            feats = torch.stack([encoder(obs) for encoder in members])
+            h = torch.cat([feats, act.expand(len(members), *act.shape)], dim=-1)
+        else:
+            x = torch.cat([obs, act], dim=-1)  # (B, |S| + |A|)
+            h = x.expand(weights[0].shape[0], *x.shape)  # (n, B, d), a view: no copy
         last = len(weights) - 1
         for k, (w, b) in enumerate(zip(weights, biases, strict=True)):
             h = batched_linear(h, w, b)  # (n, B, fan_out) = b + h @ W_k

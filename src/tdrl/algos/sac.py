@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tdrl.config import ActorCriticConfig, run_defaults
+from tdrl.envs.dict_obs import ObsKey
 from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
@@ -41,6 +42,7 @@ from tdrl.nets import (
     StackedMLP,
     StackedNets,
     StackedQEnsemble,
+    dict_encoder,
     frozen_copy,
     linear,
     mlp,
@@ -108,9 +110,13 @@ def alpha_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy: floa
 class SquashedGaussianActor(nn.Module):
     """π_θ(·|s): an MLP trunk with two heads, μ_θ(s) and log σ_θ(s), squashed by tanh."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                 keys: tuple[ObsKey, ...] = ()):
         super().__init__()
-        self.trunk = mlp([obs_dim, *hidden], relu_inplace, relu_inplace)  # type: ignore[arg-type]
+        encoder = dict_encoder(keys)  # a packed Dict's image keys: a CNN each, then the MLP
+        trunk = mlp([encoder.out_dim if encoder else obs_dim, *hidden], relu_inplace,
+                    relu_inplace)  # type: ignore[arg-type]
+        self.trunk = nn.Sequential(encoder, trunk) if encoder else trunk
         self.head = nn.Linear(hidden[-1], 2 * act_dim)  # [μ, log σ] in one matmul
 
     def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -181,9 +187,9 @@ class SAC:
         self.cfg = cfg
         if stacked is None:
             self.actor: Any = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim,
-                                                    cfg.actor_hidden).to(device)
+                                                    cfg.actor_hidden, spaces.obs_keys).to(device)
             self.critic: Any = QEnsemble(2, spaces.obs_dim, spaces.act_dim,
-                                         cfg.critic_hidden).to(device)
+                                         cfg.critic_hidden, spaces.obs_keys).to(device)
             log_alpha = torch.tensor(math.log(cfg.alpha), device=device)
             self.randn_like: Callable[[torch.Tensor], torch.Tensor] = torch.randn_like
         else:
@@ -307,7 +313,8 @@ def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """tanh(μ_θ(s)) (deterministic=False: ã ~ π_θ(·|s)), rescaled to the env's action bounds."""
     cfg = payload["config"]
     state, spaces = learner_state(payload)
-    actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
+    actor = SquashedGaussianActor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]),
+                                  spaces.obs_keys)
     actor.load_state_dict(state["actor"])
     actor = actor.to(device).eval()
     return tensor_policy(actor.mean_action, spaces, device, sample=lambda obs: actor(obs)[0])

@@ -112,9 +112,9 @@ class TD3:
         self.cfg = cfg
         if stacked is None:
             self.actor: Any = deterministic_actor(spaces.obs_dim, spaces.act_dim,
-                                                  cfg.actor_hidden).to(device)
+                                                  cfg.actor_hidden, spaces.obs_keys).to(device)
             self.critic: Any = QEnsemble(2, spaces.obs_dim, spaces.act_dim,
-                                         cfg.critic_hidden).to(device)
+                                         cfg.critic_hidden, spaces.obs_keys).to(device)
             self.randn_like: Callable[[torch.Tensor], torch.Tensor] = torch.randn_like
         else:
             self.actor, self.critic, _, self.randn_like = stacked
@@ -213,7 +213,8 @@ def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     action bounds."""
     cfg = payload["config"]
     state, spaces = learner_state(payload)
-    actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]))
+    actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]),
+                                spaces.obs_keys)
     actor.load_state_dict(state["actor"])
     actor = actor.to(device).eval()
     return tensor_policy(actor, spaces, device,

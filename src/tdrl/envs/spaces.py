@@ -84,8 +84,8 @@ def check_spaces(obs_space: gym.Space, act_space: gym.Space, algo: str, env_id: 
                  actions: Literal["box", "discrete", "either"],
                  observations: Literal["vector", "any"] = "vector") -> Spaces:
     """The env's spaces as `Spaces`, or a UserError that says which algorithm or wrapper fits.
-    A packed Dict observation (`PackedDictBox`) is a vector for every algorithm; its image keys
-    need an algorithm that takes images (`observations="any"`)."""
+    A packed Dict observation (`PackedDictBox`) is a vector for every algorithm, its `obs_keys`
+    telling the networks which parts are images."""
     if actions == "box" and not isinstance(act_space, gym.spaces.Box):
         raise UserError(f"{algo} needs a continuous (Box) action space; '{env_id}' has "
                         f"{act_space}: use dqn instead")
@@ -105,11 +105,6 @@ def check_spaces(obs_space: gym.Space, act_space: gym.Space, algo: str, env_id: 
                         f"or use dqn for images")
     keys: tuple[ObsKey, ...] = getattr(obs_space, "layout", ()) if isinstance(
         obs_space, PackedDictBox) else ()
-    images = [key.name for key in keys if key.kind == "image"]
-    if images and observations == "vector":
-        raise UserError(f"{algo} takes vector observations; the Dict key(s) {', '.join(images)} "
-                        f"of '{env_id}' are images: use ppo, vpg or dqn, which send image keys "
-                        f"through a CNN, or drop them with gymnasium.wrappers.FilterObservation")
     obs = (tuple(int(d) for d in obs_space.shape), str(np.dtype(obs_space.dtype)))
     if isinstance(act_space, gym.spaces.Discrete):
         return Spaces(*obs, n_actions=int(act_space.n), obs_keys=keys)

@@ -32,7 +32,7 @@ import torch
 
 from tdrl.config import ActorCriticConfig
 from tdrl.envs.spaces import Spaces
-from tdrl.errors import CheckpointError, ConfigError
+from tdrl.errors import CheckpointError, ConfigError, UserError
 from tdrl.evaluation import Policy
 from tdrl.loops.actor_critic import ActorCriticAgent, Learner, LearnerFactory
 from tdrl.loops.offpolicy import _Loop
@@ -127,6 +127,9 @@ class SeedGroup:
     def build(self) -> None:
         """Stack the seeds' learners (as created, or as their checkpoints restored them)."""
         bases = [a.base for a in self.agents]
+        if bases[0].spaces.image_keys:  # stacked layers are MLPs; CNNs per seed are not stacked
+            raise UserError(f"--seeds stacks MLPs, and '{bases[0].cfg.env}' has image keys; "
+                            f"train one seed per process (--seed) instead")
         self.cfg, self.device, self.precision = bases[0].cfg, bases[0].device, bases[0].precision
         learners: list[Any] = [b.learner for b in bases]
         self.learner = self.stack(learners, bases[0].spaces,

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from tdrl.replay.nstep import n_step_indices
-from tdrl.replay.uniform import Batch
+from tdrl.replay.uniform import Batch, check_fits_memory
 
 
 class FrameReplay:
@@ -31,6 +31,8 @@ class FrameReplay:
         self.num_envs, self.per_env, self.stack = num_envs, per_env, stack
         self.num_slots = per_env * num_envs  # slot = env * per_env + position in env's ring
         self.device = torch.device(device)
+        # one uint8 frame, int32 action, three float32 and two bool columns a slot
+        check_fits_memory(self.num_slots, int(np.prod(frame_shape)) + 18)
         self.frames = torch.zeros((self.num_slots, *frame_shape), dtype=torch.uint8)
         self.act = torch.zeros(self.num_slots, dtype=torch.int32)
         self.rew = torch.zeros(self.num_slots, dtype=torch.float32)

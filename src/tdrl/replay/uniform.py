@@ -7,10 +7,13 @@ true final observation as s', so the target still uses γ Q(s', ·).
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import numpy as np
 import torch
+
+from tdrl.errors import UserError
 
 
 class Batch(NamedTuple):
@@ -29,6 +32,26 @@ _TORCH_DTYPES = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torc
 def torch_dtype(dtype: np.dtype | type) -> torch.dtype:
     """Storage dtype for a NumPy dtype (float64 observations are stored as float32)."""
     return _TORCH_DTYPES.get(np.dtype(dtype), torch.float32)
+
+
+def physical_memory() -> int | None:
+    """Bytes of RAM of this computer (None where the OS does not say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_fits_memory(capacity: int, bytes_per_transition: int) -> None:
+    """A UserError before allocating a buffer larger than 80% of the RAM: torch.zeros would
+    otherwise be killed by the OS, with no message (an image key of a Dict observation is
+    stored as float32, 4 bytes a pixel, twice: s and s')."""
+    total, need = physical_memory(), capacity * bytes_per_transition
+    if total is not None and need > 0.8 * total:
+        fits = max(1, int(0.5 * total / bytes_per_transition))
+        raise UserError(f"a replay buffer of {capacity:,} transitions needs {need / 1e9:.1f} GB, "
+                        f"more than this computer's {total / 1e9:.0f} GB of memory allows; pass "
+                        f"--buffer-size {fits:,} or less")
 
 
 def uniform_indices(size: int, batch_size: int, generator: torch.Generator) -> torch.Tensor:
@@ -55,6 +78,8 @@ class ReplayBuffer:
         self.capacity = int(capacity)
         self.device = torch.device(device)
         store = torch.device(storage_device)
+        obs_bytes = int(np.prod(obs_shape)) * torch.empty((), dtype=torch_dtype(obs_dtype)).element_size()
+        check_fits_memory(capacity, 2 * obs_bytes + 4 * (int(np.prod(act_shape)) + 2))
         self.obs = torch.zeros((capacity, *obs_shape), dtype=torch_dtype(obs_dtype), device=store)
         self.next_obs = torch.zeros_like(self.obs)
         self.act = torch.zeros((capacity, *act_shape), dtype=torch_dtype(act_dtype), device=store)
