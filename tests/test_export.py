@@ -172,6 +172,9 @@ def test_image_policies_of_ppo_and_vpg_export_with_uint8_frames(algo: str, tmp_p
     ("ppo", {"image": True}, {"total_steps": 128, "n_steps": 64, "hidden": (16,)}),
     ("dqn", {"discrete": True}, {"total_steps": 200, "learning_starts": 100,
                                  "hidden_sizes": (16,)}),
+    ("sac", {"image": True}, {"total_steps": 120, "learning_starts": 60, "batch_size": 8,
+                              "buffer_size": 200, "actor_hidden": (16,),
+                              "critic_hidden": (16,)}),
 ])
 def test_dict_observations_export_one_input_per_key(algo: str, kwargs: dict, params: dict,
                                                     tmp_path: Path) -> None:
