@@ -13,6 +13,7 @@ import torch
 import tdrl
 from tdrl import checkpoint
 from tdrl.cli import main
+from tdrl.errors import UserError
 from tdrl.multiseed import resume_seeds, train_seeds
 
 TINY: dict[str, Any] = {"actor_hidden": (32, 32), "critic_hidden": (32, 32), "batch_size": 32,
@@ -97,8 +98,10 @@ def test_seed_run_dir_evaluates_like_any_run(tmp_path: Path) -> None:
         # the deterministic policy the group evaluated is the one its checkpoint holds
         assert out["return_mean"] == pytest.approx(result.summary["eval_return_mean"], abs=1e-6)
     assert main(["eval", str(results[0].run_dir), "--episodes", "1", "--json"]) == 0
-    # a seed alone would continue with other noise draws than its group: refused
+    # a seed alone would continue with other noise draws than its group: refused, CLI and API
     assert main(["train", "--resume", str(results[0].run_dir)]) == 2
+    with pytest.raises(UserError, match="is one seed of the group"):
+        tdrl.train(resume=results[0].run_dir, progress=False, verbose=False)
     assert main(["eval", str(tmp_path / "g")]) == 2  # names a seed dir to evaluate instead
     assert main(["plot", str(tmp_path / "g")]) == 0  # the group's seeds, shaded
     assert (tmp_path / "g" / "learning_curves.png").is_file()

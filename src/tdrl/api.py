@@ -90,6 +90,9 @@ def train(algo: str | None = None, env: Any = None, *, config: str | Path | None
     env = env_string(env, notes)
     if resume is not None:
         treat_as_data(resume)  # an env module inside the run dir is never imported
+        from tdrl.multiseed import refuse_one_seed_of_a_group
+
+        refuse_one_seed_of_a_group(resume)
         saved_algo, saved = read_run_config(Path(resume))
         if algo is not None and algo != saved_algo:
             raise UserError(f"run '{resume}' was trained with '{saved_algo}', not '{algo}'")

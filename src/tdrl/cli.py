@@ -79,7 +79,7 @@ def _split_known(parser: Parser, argv: list[str]) -> argparse.Namespace:
 
 def cmd_train(argv: list[str]) -> int:
     from tdrl.api import resolve_config, train
-    from tdrl.multiseed import is_group_dir, read_group, seed_dir
+    from tdrl.multiseed import is_group_dir, read_group, refuse_one_seed_of_a_group, seed_dir
     from tdrl.registry import ALGOS, get_algo
     from tdrl.run import read_run_config
 
@@ -89,10 +89,8 @@ def cmd_train(argv: list[str]) -> int:
     first, _ = _train_parser(None, None, None).parse_known_args(argv[1:] if algo else argv)
     # a group of seeds (`--seeds`) keeps its config in its seeds' run dirs
     group = first.resume is not None and is_group_dir(first.resume)
-    if first.resume is not None and is_group_dir(Path(first.resume).parent):
-        # alone, the seed would go on with other noise draws than the group's
-        raise UserError(f"'{first.resume}' is one seed of the group '{Path(first.resume).parent}'; "
-                        f"resume the group: tdrl train --resume {Path(first.resume).parent}")
+    if first.resume is not None:
+        refuse_one_seed_of_a_group(first.resume)
     resume_dir = seed_dir(first.resume, read_group(first.resume)[1][0]) if group else first.resume
     if algo is None and first.resume is not None:
         algo = read_run_config(resume_dir)[0]

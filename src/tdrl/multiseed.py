@@ -49,6 +49,15 @@ def is_group_dir(path: str | Path) -> bool:
     return (Path(path) / GROUP_FILE).is_file()
 
 
+def refuse_one_seed_of_a_group(run_dir: str | Path) -> None:
+    """A UserError for `--resume DIR/seed_<k>`: alone, that seed would go on with other noise
+    draws than the group's, so only the group resumes."""
+    group = Path(run_dir).parent
+    if is_group_dir(group):
+        raise UserError(f"'{run_dir}' is one seed of the group '{group}'; resume the group: "
+                        f"tdrl train --resume {group}")
+
+
 def read_group(path: str | Path) -> tuple[str, list[int]]:
     """(algo, seeds) of a group dir."""
     data = load_yaml(Path(path) / GROUP_FILE)
