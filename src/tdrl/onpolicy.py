@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tdrl.encoders import DictEncoder
+from tdrl.encoders import DictEncoder, channels_last
 from tdrl.envs.dict_obs import ObsKey
 from tdrl.envs.spaces import Spaces
 from tdrl.errors import UserError
@@ -170,7 +170,7 @@ class NatureCNN(nn.Module):
         self.head = nn.Sequential(nn.Linear(flat, 512), nn.ReLU(), nn.Linear(512, out))
 
     def forward(self, obs: Tensor) -> Tensor:
-        return self.head(self.conv(obs.float() / 255.0))
+        return self.head(self.conv(channels_last(obs.float() / 255.0)))
 
 
 def is_image(info: Spaces) -> bool:

@@ -26,7 +26,7 @@ from torch import nn
 from tdrl import fast
 from tdrl.atari import atari_wrappers, base_env_kwargs, is_atari, make_atari_env
 from tdrl.config import OffPolicyConfig, from_dict, run_defaults
-from tdrl.encoders import DictEncoder
+from tdrl.encoders import DictEncoder, channels_last
 from tdrl.envs import make_env
 from tdrl.envs.dict_obs import ObsKey
 from tdrl.envs.spaces import Spaces, check_spaces
@@ -132,7 +132,8 @@ class QNetwork(nn.Module):
             [*(features if isinstance(features, nn.Sequential) else [features]), *self.head])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = self.features(obs.float() * self.scale if self.scale != 1.0 else obs.float())
+        x = obs.float() * self.scale if self.scale != 1.0 else obs.float()
+        x = self.features(channels_last(x) if x.dim() == 4 else x)  # frames: oneDNN's layout
         if not self.dueling:
             return self.head(x)
         adv = self.advantage(x)  # the mean keeps V and A identifiable (Wang et al. eq. 9)
