@@ -33,9 +33,9 @@ PRESET = "configs/ga_ddpg/tdrl-PandaGrasp-v0-handover.yaml"
 COLLECT = ["tdrl", "grasp", "collect", "--episodes", "300", "--split", "train", "--seed", "20000",
            "--noise", "0.1", "--num-points", "256", "--gripper-points", "--env-kwargs",
            "motion=handover,cloud_memory=1", "--tilts-deg", "0", "--json"]
-VARIANTS = {  # name: (title, extra train flags)
-    "ft": ("GA-DDPG fine-tuned with moving objects", []),
-    "bc_dagger": ("BC + DAgger fine-tuned with moving objects", ["--use-rl", "false"]),
+VARIANTS = {  # name: (title, extra train flags, record name)
+    "ft": ("GA-DDPG fine-tuned with moving objects", [], "ga_ddpg"),
+    "bc_dagger": ("BC + DAgger fine-tuned with moving objects", ["--use-rl", "false"], "bc_dagger"),
 }
 EVALS = {"handover": ["--env-kwargs", "motion=handover"], "static": []}
 
@@ -74,7 +74,7 @@ def run_seed(variant: str, seed: int, runs: Path) -> None:
     Path(f"{run}.walls.json").write_text(json.dumps(walls))
 
 
-def record(variant: str, seeds: list[int], runs: Path) -> None:
+def record(variant: str, seeds: list[int], runs: Path, commit: str | None = None) -> None:
     """One record per object motion: mean ± s.e. over seeds of the 200-episode success rates."""
     for motion in EVALS:
         rates, walls, runs_info = [], [], {}
@@ -95,10 +95,10 @@ def record(variant: str, seeds: list[int], runs: Path) -> None:
             train_argv(variant, "{seed}", runs),
             eval_argv(runs / f"{variant}_s{{seed}}", motion)))
         where = "handed-over" if motion == "handover" else "resting"
-        write_record("grasp", f"{variant}_handover_finetune_{motion}",
+        write_record("grasp", f"{VARIANTS[variant][2]}_handover_finetune_{motion}",
                      title=f"{VARIANTS[variant][0]}, {where} objects, test split",
                      metric="success_rate", value=mean, se=se, seeds=seeds, n_episodes=200,
-                     command=command, wall_s=round(sum(walls), 1),
+                     command=command, wall_s=round(sum(walls), 1), commit=commit,
                      extra={"per_seed": rates, "runs": runs_info, "se_over": "seeds",
                             "init": "pretrained/ga_ddpg", "preset": PRESET,
                             "episode_seeds": "tdrl.evaluation.episode_seed(0, i, stream=1)"})
@@ -111,12 +111,13 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--variant", choices=sorted(VARIANTS), default="ft")
     parser.add_argument("--record-only", action="store_true", help="only write the records")
+    parser.add_argument("--commit", default=None, help="the commit the runs ran (default: HEAD)")
     args = parser.parse_args()
     args.runs.mkdir(parents=True, exist_ok=True)
     if not args.record_only:
         for seed in args.seeds:
             run_seed(args.variant, seed, args.runs)
-    record(args.variant, args.seeds, args.runs)
+    record(args.variant, args.seeds, args.runs, args.commit)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,72 @@
+algo: ga_ddpg
+env: tdrl/PandaGrasp-v0
+env_kwargs:
+  num_points: 256
+  include_gripper_points: true
+  cloud_memory: 1
+seed: 0
+total_steps: 8000
+eval_episodes: 0
+eval_every: 0
+log_every: 500
+checkpoint_every: 2000
+device: cpu
+threads: 1
+num_envs: 1
+train_split: train
+eval_split: test
+train_env_kwargs:
+  motion: handover
+  motion_prob: 0.6
+expert_episodes: 300
+dataset: null
+init_checkpoint: null
+expert_tilts_deg:
+- 0.0
+dart_sigma: 0.1
+dart_push_prob: 0.05
+pretrain_updates: 0
+pretrain_critic_updates: null
+pretrain_lam: 0.0
+online: true
+expert: true
+self_bc: false
+expert_drive_prob: 0.5
+dagger: true
+dagger_label: approach
+hindsight: true
+use_rl: true
+act_with_target: true
+select_episodes: 0
+select_split: train
+select_every: 3000
+select_from: 0
+actor_aux: false
+actor_aux_weight: 1.0
+critic_aux: true
+online_fraction: 0.5
+lam: 0.005
+q_norm: true
+gamma: 1.0
+rho: 0.995
+actor_lr: 0.0003
+critic_lr: 0.0003
+online_fresh_optimizer: false
+point_widths:
+- 32
+- 64
+- 128
+actor_hidden:
+- 256
+critic_hidden:
+- 256
+critic_fusion: early
+action_noise: 0.0
+target_noise: 0.2
+noise_clip: 0.5
+policy_delay: 1
+batch_size: 64
+updates_per_step: 1.0
+expert_buffer_size: 100000
+online_buffer_size: 100000
+checkpoint_buffers: false
