@@ -48,11 +48,13 @@ def read_run(run_dir: Path) -> tuple[list[int], list[float], dict[str, Any]]:
     return steps, scores, last
 
 
-def binned(steps: list[int], scores: list[float], width: int = BIN) -> list[dict[str, float]]:
-    """Mean score and number of logged games per bin of `width` steps (bins that have games)."""
+def binned(steps: list[int], scores: list[float], total: int, width: int = BIN
+           ) -> list[dict[str, float]]:
+    """Mean score and number of logged rows per bin of `width` steps up to `total` (the last
+    rollout, which ends a little past `total`, counts in the last bin)."""
     out = []
-    s, v = np.asarray(steps), np.asarray(scores)
-    for lo in range(0, int(s.max()) + 1 if len(s) else 0, width):
+    s, v = np.minimum(np.asarray(steps), total), np.asarray(scores)
+    for lo in range(0, total, width):
         inside = (s > lo) & (s <= lo + width)
         if inside.any():
             out.append({"step": lo + width, "score": round(float(v[inside].mean()), 2),
@@ -72,6 +74,8 @@ def figure(bins: list[dict[str, float]], env: str, out: Path) -> Path:
     ax.plot([b["step"] for b in bins], [b["score"] for b in bins], marker="o")
     ax.set_xlabel("env steps (agent steps, 4 frames each)")
     ax.set_ylabel("game score while training")
+    if env.startswith("ALE/Pong"):  # a Pong score lies in [−21, 21]: show how far from −21
+        ax.set_ylim(-21.5, max(-15.0, max(b["score"] for b in bins) + 1.0))
     ax.set_title(f"PPO, {env}, Atari preset")
     ax.grid(alpha=0.3)
     return save_figure(fig, out)
@@ -97,7 +101,7 @@ def main() -> None:
                    eval_episodes=ns.eval_episodes, eval_every=ns.steps // 2)
         wall = time.perf_counter() - t0
     steps, scores, summary = read_run(run_dir)
-    bins = binned(steps, scores)
+    bins = binned(steps, scores, ns.steps)
     wall = wall if wall is not None else summary["wall_time"]
     game = ns.env.split("/")[-1].split("-")[0].lower()
     print(json.dumps({"bins": bins, "summary": summary}, indent=1))
@@ -112,7 +116,10 @@ def main() -> None:
             metric=f"mean game score in the last {BIN // 1000}k steps (first {BIN // 1000}k: "
                    f"{first})", value=last, seeds=[ns.seed],
             n_episodes=ns.eval_episodes, wall_s=round(wall, 1),
-            command=command_line(),
+            # --from-run records a run of the same command: state the command that trains it
+            command=command_line(drop=("--record",)) if ns.from_run is None else (
+                f"OMP_NUM_THREADS=1 .venv/bin/python benchmarks/ppo_atari_curve.py --env "
+                f"{ns.env} --steps {ns.steps} --seed {ns.seed}"),
             extra={"bins": bins, "final_eval_return": summary.get("eval_return_mean"),
                    "sps": summary.get("sps"), "steps": ns.steps, "figure": str(img)}))
 
