@@ -24,21 +24,16 @@ import torch
 from tdrl.config import ActorCriticConfig, run_defaults
 from tdrl.envs.spaces import Spaces
 from tdrl.errors import ConfigError
-from tdrl.evaluation import Policy
 from tdrl.fast import adam, descend, maybe_compile
 from tdrl.loops import multiseed
-from tdrl.loops.actor_critic import learner_state, train_actor_critic
-from tdrl.loops.offpolicy import tensor_policy
+from tdrl.loops.actor_critic import deterministic_actor_policy, train_actor_critic
 from tdrl.nets import (
     QEnsemble,
-    StackedMLP,
     StackedNets,
-    StackedQEnsemble,
     deterministic_actor,
     frozen_copy,
     polyak_update,
 )
-from tdrl.policy import gaussian_exploration
 from tdrl.replay import Batch
 from tdrl.run import Run
 
@@ -192,13 +187,8 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
     return train_actor_critic(cfg, run, lambda spaces, device: TD3(cfg, spaces, device))
 
 
-def stack_seeds(learners: Sequence[TD3], spaces: Spaces,
-                randn_like: Callable[[torch.Tensor], torch.Tensor]) -> TD3:
-    """One TD3 over K seeds' agents (`tdrl.loops.multiseed`), their networks stacked."""
-    nets = StackedNets(StackedMLP([a.actor for a in learners]),
-                       StackedQEnsemble([a.critic for a in learners]), None, randn_like)
-    device = next(learners[0].actor.parameters()).device
-    return TD3(learners[0].cfg, spaces, device, stacked=nets)
+stack_seeds = multiseed.deterministic_stack(TD3)
+"""One TD3 over K seeds' agents (`tdrl.loops.multiseed`), their networks stacked."""
 
 
 def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) -> list[dict[str, Any]]:
@@ -208,14 +198,4 @@ def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path) ->
                                  stack_seeds, cfgs[0].update_every)
 
 
-def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
-    """μ_θ(s) (deterministic=False: plus the training's N(0, σ²) noise), rescaled to the env's
-    action bounds."""
-    cfg = payload["config"]
-    state, spaces = learner_state(payload)
-    actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]),
-                                spaces.obs_keys)
-    actor.load_state_dict(state["actor"])
-    actor = actor.to(device).eval()
-    return tensor_policy(actor, spaces, device,
-                         sample=gaussian_exploration(actor, float(cfg["action_noise"])))
+load_policy = deterministic_actor_policy

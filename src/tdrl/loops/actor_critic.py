@@ -19,6 +19,8 @@ from tdrl.config import ActorCriticConfig
 from tdrl.envs.spaces import Spaces, check_spaces
 from tdrl.evaluation import Policy
 from tdrl.loops.offpolicy import tensor_policy, train_offpolicy
+from tdrl.nets import deterministic_actor
+from tdrl.policy import gaussian_exploration
 from tdrl.replay import Batch, ReplayBuffer
 from tdrl.run import Run
 from tdrl.utils import matmul_precision, resolve_precision
@@ -124,3 +126,16 @@ def learner_state(payload: dict[str, Any]) -> tuple[dict[str, Any], Spaces]:
     """(learner state, spaces) of a DDPG / TD3 / SAC checkpoint payload (step_*.pt or best.pt)."""
     agent = payload["state"]["agent"] if "agent" in payload["state"] else payload["state"]
     return agent["learner"], Spaces.from_state(agent["spaces"])
+
+
+def deterministic_actor_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
+    """DDPG's and TD3's μ_θ(s) from a checkpoint (deterministic=False: plus the training's
+    N(0, σ²) noise), rescaled to the env's action bounds."""
+    cfg = payload["config"]
+    state, spaces = learner_state(payload)
+    actor = deterministic_actor(spaces.obs_dim, spaces.act_dim, tuple(cfg["actor_hidden"]),
+                                spaces.obs_keys)
+    actor.load_state_dict(state["actor"])
+    actor = actor.to(device).eval()
+    return tensor_policy(actor, spaces, device,
+                         sample=gaussian_exploration(actor, float(cfg["action_noise"])))

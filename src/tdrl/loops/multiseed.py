@@ -36,6 +36,7 @@ from tdrl.errors import CheckpointError, ConfigError, UserError
 from tdrl.evaluation import Policy
 from tdrl.loops.actor_critic import ActorCriticAgent, Learner, LearnerFactory
 from tdrl.loops.offpolicy import _Loop
+from tdrl.nets import StackedMLP, StackedNets, StackedQEnsemble
 from tdrl.replay import Batch
 from tdrl.run import Interrupted, Run
 from tdrl.utils import flush_denormals, matmul_precision
@@ -241,3 +242,16 @@ def train_seeds(cfgs: Sequence[ActorCriticConfig], runs: Sequence[Run], group_di
                                   f"every seed; continue with: tdrl train --resume {group_dir}",
                                   signum)
         return [loop.finish() for loop in loops]
+
+
+def deterministic_stack(learner_cls: Callable[..., Learner]) -> StackFn:
+    """`stack_seeds` of DDPG and TD3: μ_θ an MLP and the critics a QEnsemble per seed, no α."""
+
+    def stack(learners: Sequence[Any], spaces: Spaces,
+              randn_like: Callable[[torch.Tensor], torch.Tensor]) -> Learner:
+        nets = StackedNets(StackedMLP([a.actor for a in learners]),
+                           StackedQEnsemble([a.critic for a in learners]), None, randn_like)
+        device = next(learners[0].actor.parameters()).device
+        return learner_cls(learners[0].cfg, spaces, device, stacked=nets)
+
+    return stack
