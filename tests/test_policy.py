@@ -11,19 +11,8 @@ import torch
 import tdrl
 from tdrl.errors import UserError
 
-OFF = {"total_steps": 300, "learning_starts": 100, "batch_size": 32, "buffer_size": 1_000,
-       "eval_episodes": 1, "checkpoint_every": 0}
-AC = OFF | {"actor_hidden": (16, 16), "critic_hidden": (16, 16), "precision": "fp32"}
-ON = {"total_steps": 256, "n_steps": 64, "hidden": (16, 16), "eval_episodes": 1,
-      "checkpoint_every": 0}
-RUNS: dict[str, tuple[str, dict[str, Any]]] = {
-    "dqn": ("CartPole-v1", OFF | {"hidden_sizes": (16, 16)}),
-    "ddpg": ("Pendulum-v1", AC),
-    "td3": ("Pendulum-v1", AC),
-    "sac": ("Pendulum-v1", AC),
-    "vpg": ("CartPole-v1", ON | {"normalize_obs": True}),
-    "ppo": ("Pendulum-v1", ON | {"normalize_obs": True, "batch_size": 32, "n_epochs": 1}),
-}
+# one tiny run per algorithm, as the export tests train them (Pendulum: actions in [-2, 2])
+from test_export import RUNS  # tests/ is on sys.path
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +20,8 @@ def policies(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("policies")
     out = {}
     for algo, (env, params) in RUNS.items():
-        run = tdrl.train(algo, env, run_dir=root / algo, progress=False, verbose=False, **params)
+        run = tdrl.train(algo, env, run_dir=root / algo, progress=False, verbose=False,
+                         use_preset=False, **params)
         out[algo] = tdrl.load(run.run_dir)
     return out
 
