@@ -59,8 +59,9 @@ def test_deterministic_false_samples_repeatably_from_the_behaviour_policy(
     mode = np.asarray(policy(obs[0]))
     if algo == "dqn":  # ε-greedy, ε = eps_end: the other action in ε / 2 of the draws
         assert abs(np.mean(a != mode) - cfg.eps_end / 2) < 0.015
-    elif algo in ("ddpg", "td3"):  # μ(s) + N(0, σ²) in normalised units: σ · 2 here
-        assert abs(np.std(a) - 2.0 * cfg.action_noise) < 0.02
+    elif algo in ("ddpg", "td3"):  # μ(s) + N(0, σ²), clipped: at most σ · 2 in env units
+        assert 0.0 < np.std(a) <= 1.05 * 2.0 * cfg.action_noise
+        assert np.all(np.abs(a) <= 2.0 + 1e-6)
     elif algo == "vpg":  # both actions drawn (their frequencies: the test below)
         assert set(np.unique(a)) == {0, 1}
     else:  # SAC, PPO: continuous draws spread around the mode, inside the bounds
@@ -83,3 +84,14 @@ def test_vpg_samples_match_its_softmax(policies: dict) -> None:
     draws = np.asarray(policy(np.repeat(obs, 20_000, axis=0), deterministic=False))
     freq = np.bincount(draws, minlength=len(probs)) / len(draws)
     np.testing.assert_allclose(freq, probs, atol=0.015)
+
+
+def test_gaussian_exploration_adds_sigma_noise_and_clips() -> None:
+    from tdrl.policy import gaussian_exploration
+
+    torch.manual_seed(0)
+    mid = gaussian_exploration(lambda obs: torch.zeros(len(obs), 2), 0.3)(torch.zeros(50_000, 1))
+    assert abs(mid.std().item() - 0.3) < 0.005 and abs(mid.mean().item()) < 0.005
+    edge = gaussian_exploration(lambda obs: torch.ones(len(obs), 2), 0.3)(torch.zeros(1000, 1))
+    assert edge.max().item() == 1.0 and (edge == 1.0).float().mean().item() > 0.4  # clipped
+
