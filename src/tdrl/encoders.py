@@ -19,7 +19,7 @@ IMAGE_FEATURES = 256
 
 def channels_last(images: torch.Tensor) -> torch.Tensor:
     """(B, C, H, W) images laid out channels-last in memory (same shape and values): oneDNN's
-    convolutions then run in its native layout, 1.3–1.4× faster for the Atari networks.
+    convolutions then run in its native layout, 1.3–1.4× faster for the Atari networks'
     forward + backward on one CPU core; the output follows the input's layout."""
     return images.contiguous(memory_format=torch.channels_last)
 
