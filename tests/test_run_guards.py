@@ -98,6 +98,15 @@ def test_sigint_writes_a_checkpoint_and_the_run_resumes_to_the_end(tmp_path: Pat
         return original(*args, **kwargs)
 
     monkeypatch.setattr(tabular, "_q_learning_episode", episode_then_ctrl_c)
+    # as in a terminal, even where pytest runs as a background job (which ignores SIGINT)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _interrupt_and_resume(tmp_path, monkeypatch, tabular, original)
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+def _interrupt_and_resume(tmp_path: Path, monkeypatch: Any, tabular: Any, original: Any) -> None:
     run_dir = tmp_path / "int"
     kw: dict[str, Any] = {"total_steps": 400_000, "eval_episodes": 0, "log_every": 10_000}
     with pytest.raises(Interrupted, match="continue with: tdrl train --resume") as err:
