@@ -305,7 +305,7 @@ def table(results: list[tuple[Row, dict[str, Any]]], published: dict[str, dict[s
 
 def record(row: Row, r: dict[str, Any], repeats: int, published: dict[str, Any] | None,
            src: list[str]) -> Path:
-    earlier = f"; before {row.reference.ratio:.2f}× on an AMX Xeon" if row.reference else (
+    earlier = f"; before {row.reference.ratio:.2f}× on {row.reference.cpu}" if row.reference else (
         f"; before {published['value']:.2f}× on {published['cpu']}" if published else "")
     extra: dict[str, Any] = {
         "ratio_wall": round(r["ratio_wall"], 2), "target": row.target,
