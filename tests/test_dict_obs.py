@@ -183,3 +183,22 @@ def test_a_buffer_larger_than_the_memory_is_one_line_before_any_allocation(tmp_p
                  "--learning-starts", "50", "--run-dir", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "pass --buffer-size" in err[0], err
+
+
+def test_point_goal_reference_scores_as_documented() -> None:
+    """The scores docs/environments.md and the env's docstring quote, over 200 episodes:
+    random −53, heading for the centre (blind to the goal) −39, straight to the goal −5.5."""
+    from tdrl.evaluation import evaluate_policy
+
+    rng = np.random.default_rng(0)
+    policies = {
+        # (policy, documented score, tolerance): the random draws move its mean by ~1
+        "random": (lambda o: rng.uniform(-1, 1, 2).astype(np.float32), -53.0, 2.0),
+        "centre": (lambda o: np.clip(-10 * o["observation"], -1, 1).astype(np.float32), -39.4,
+                   0.5),
+        "goal": (lambda o: np.clip(10 * (o["desired_goal"] - o["observation"]), -1, 1)
+                 .astype(np.float32), -5.5, 0.5),
+    }
+    for name, (policy, documented, tolerance) in policies.items():
+        score = evaluate_policy(gym.make("tdrl/PointGoal-v0"), policy, 200)["return_mean"]
+        assert abs(score - documented) < tolerance, (name, score)
