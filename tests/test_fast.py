@@ -32,6 +32,26 @@ def test_descend_equals_backward_and_step_for_many_steps() -> None:
             assert torch.equal(s_lean["state"][k][field], s_plain["state"][k][field])
 
 
+def test_descend_applies_a_transposed_gradient_in_place() -> None:
+    """A weight read through a transposed view (as `nets.StackedLinear` reads its weight) gets a
+    gradient with transposed strides from `torch.autograd.grad`; torch's CPU fused Adam kernel
+    walks a gradient in its parameter's layout. `descend` must still step as backward() does."""
+    torch.manual_seed(0)
+    w_lean = nn.Parameter(torch.randn(2, 4, 6))  # (seeds, out, in)
+    w_plain = nn.Parameter(w_lean.detach().clone())
+    opt_lean, opt_plain = adam([w_lean], 1e-2), adam([w_plain], 1e-2)
+    g = torch.Generator().manual_seed(1)
+    x0 = torch.randn(2, 8, 6, generator=g)
+    assert not torch.autograd.grad(torch.bmm(x0, w_lean.transpose(1, 2)).sum(), [w_lean])[0].is_contiguous()
+    for _ in range(5):  # step 1 creates Adam's state (optimizer.step), later ones the fused path
+        x, y = torch.randn(2, 8, 6, generator=g), torch.randn(2, 8, 4, generator=g)
+        descend(opt_lean, (torch.bmm(x, w_lean.transpose(1, 2)) - y).square().sum())
+        opt_plain.zero_grad(set_to_none=True)
+        (torch.bmm(x, w_plain.transpose(1, 2)) - y).square().sum().backward()
+        opt_plain.step()
+        torch.testing.assert_close(w_lean, w_plain, atol=1e-6, rtol=0)
+
+
 def test_descend_touches_only_its_optimisers_parameters() -> None:
     first, second = nn.Linear(3, 3), nn.Linear(3, 1)
     before = [p.clone() for p in second.parameters()]

@@ -71,6 +71,50 @@ def test_seed_does_not_depend_on_the_other_seeds(algo: str, tmp_path: Path) -> N
     assert (c["learner"]["actor"][w] - b["learner"]["actor"][w]).abs().max() > 1e-2
 
 
+def _noise(seed: int) -> Any:
+    """ξ / ε drawn from a generator of its own, shaped like `like` without a seed dimension."""
+    gen = torch.Generator().manual_seed(seed)
+    return lambda like: torch.randn(like.shape[-2:], generator=gen).expand_as(like)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+def test_stacked_update_is_the_single_seed_update(algo: str) -> None:
+    """The stacked learner takes the algorithm's own steps: one seed stacked alone and the
+    single-seed learner it came from, given the same batches and the same noise, stay equal
+    to float error over many updates. (The tests above compare stacked seeds with stacked
+    seeds, which a bug common to every stacked update would pass.)"""
+    from tdrl.algos import ddpg, sac, td3
+    from tdrl.envs.spaces import Spaces
+    from tdrl.loops.multiseed import stack_states
+    from tdrl.replay import Batch
+
+    module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algo]
+    learner_cls = {"sac": sac.SAC, "td3": td3.TD3, "ddpg": ddpg.DDPG}[algo]
+    spaces = Spaces(obs_shape=(3,), act_low=(-2.0,), act_high=(2.0,))
+    cfg = module.Config(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=16)
+    torch.manual_seed(0)
+    single = learner_cls(cfg, spaces)
+    start = {name: t.clone() for name, t in single.actor.state_dict().items()}
+    stacked = module.stack_seeds([single], spaces, _noise(1))
+    stacked.load_state_dict(stack_states([single.state_dict()]))
+    single.randn_like = _noise(1)
+    data = torch.Generator().manual_seed(2)
+    for _ in range(40):
+        n = cfg.batch_size
+        batch = Batch(torch.randn(n, 3, generator=data), torch.rand(n, 1, generator=data) * 2 - 1,
+                      torch.randn(n, generator=data), torch.randn(n, 3, generator=data),
+                      (torch.rand(n, generator=data) < 0.1).float())
+        single.update(batch)
+        stacked.update(Batch(*(column.unsqueeze(0) for column in batch)))
+    a, b = single.state_dict(), stacked.state_dict()
+    for key in NETS:
+        for name, t in a[key].items():
+            torch.testing.assert_close(b[key][name][0], t, atol=1e-6, rtol=0,
+                                       msg=f"{key}.{name}")
+    # the actor did move, so the equality above is not that of two untouched networks
+    assert max((a["actor"][name] - t).abs().max() for name, t in start.items()) > 1e-3
+
+
 @pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
 def test_seed_starts_as_its_single_seed_run(algo: str, tmp_path: Path) -> None:
     # no update (learning_starts > total_steps): the networks are the initial ones and D holds
