@@ -8,6 +8,11 @@ standard error over seeds, in ``benchmarks/results/grasp/``:
     python benchmarks/grasp_handover_finetune.py --runs /tmp/ft --seeds 0 1 2
     python benchmarks/grasp_handover_finetune.py --runs /tmp/ft --seeds 0 1 2 --variant bc_dagger
     python benchmarks/grasp_handover_finetune.py --runs /tmp/ft --seeds 0 1 2 --record-only
+    python benchmarks/grasp_handover_finetune.py --runs /tmp/ft --seeds 0 1 2 --variant bc_dagger_age
+
+The ``*_age`` variants observe the last two camera frames with each point's age (env options
+``cloud_memory=2,point_age=true``): their D_expert is collected with that observation, and the
+checkpoint's first PointNet layers gain a zero-initialised column for the age.
 
 `--record-only` writes the records from runs already evaluated under ``--runs`` (each run's
 ``<run>.handover.json`` / ``<run>.static.json`` are `tdrl eval --json` outputs and
@@ -30,14 +35,29 @@ from records import write_record  # benchmarks/ is not a package
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESET = "configs/ga_ddpg/tdrl-PandaGrasp-v0-handover.yaml"
-COLLECT = ["tdrl", "grasp", "collect", "--episodes", "300", "--split", "train", "--seed", "20000",
-           "--noise", "0.1", "--num-points", "256", "--gripper-points", "--env-kwargs",
-           "motion=handover,cloud_memory=1", "--tilts-deg", "0", "--json"]
-VARIANTS = {  # name: (title, extra train flags, record name)
-    "ft": ("GA-DDPG fine-tuned with moving objects", [], "ga_ddpg"),
-    "bc_dagger": ("BC + DAgger fine-tuned with moving objects", ["--use-rl", "false"], "bc_dagger"),
+OBSERVATIONS = {  # name: (collect env options, dataset file, train flags)
+    "latest": ("motion=handover,cloud_memory=1", "handover_train300.npz", []),
+    "age": ("motion=handover,cloud_memory=2,point_age=true", "handover_age_train300.npz",
+            ["--env-kwargs", "num_points=256,include_gripper_points=true,cloud_memory=2,"
+             "point_age=true"]),
+}
+VARIANTS = {  # name: (title, observation, extra train flags, record name)
+    "ft": ("GA-DDPG fine-tuned with moving objects", "latest", [], "ga_ddpg"),
+    "bc_dagger": ("BC + DAgger fine-tuned with moving objects", "latest", ["--use-rl", "false"],
+                  "bc_dagger"),
+    "ft_age": ("GA-DDPG fine-tuned with moving objects, last two frames with point ages", "age",
+               [], "ga_ddpg_point_age"),
+    "bc_dagger_age": ("BC + DAgger fine-tuned with moving objects, last two frames with point "
+                      "ages", "age", ["--use-rl", "false"], "bc_dagger_point_age"),
 }
 EVALS = {"handover": ["--env-kwargs", "motion=handover"], "static": []}
+
+
+def collect_argv(variant: str, runs: Path) -> list[str]:
+    options, data, _ = OBSERVATIONS[VARIANTS[variant][1]]
+    return ["tdrl", "grasp", "collect", "--episodes", "300", "--split", "train", "--seed", "20000",
+            "--noise", "0.1", "--num-points", "256", "--gripper-points", "--env-kwargs", options,
+            "--tilts-deg", "0", "--json", "--out", str(runs / data)]
 
 
 def _run(argv: list[str]) -> tuple[str, float]:
@@ -51,9 +71,10 @@ def _run(argv: list[str]) -> tuple[str, float]:
 
 
 def train_argv(variant: str, seed: int | str, runs: Path) -> list[str]:
+    _, data, flags = OBSERVATIONS[VARIANTS[variant][1]]
     return ["tdrl", "train", "ga_ddpg", "--config", PRESET, "--seed", str(seed), "--dataset",
-            str(runs / "handover_train300.npz"), "--run-dir", str(runs / f"{variant}_s{seed}"),
-            "--quiet", *VARIANTS[variant][1]]
+            str(runs / data), "--run-dir", str(runs / f"{variant}_s{seed}"), "--quiet",
+            *VARIANTS[variant][2], *flags]
 
 
 def eval_argv(run: Path | str, motion: str) -> list[str]:
@@ -63,9 +84,10 @@ def eval_argv(run: Path | str, motion: str) -> list[str]:
 
 def run_seed(variant: str, seed: int, runs: Path) -> None:
     """Train and evaluate one seed, leaving its results beside its run dir."""
-    data = runs / "handover_train300.npz"
-    if not data.exists():
-        _run([*COLLECT, "--out", str(data)])
+    collect = collect_argv(variant, runs)
+    if not Path(collect[-1]).exists():
+        out, wall = _run(collect)
+        Path(f"{collect[-1]}.json").write_text(json.dumps({**json.loads(out), "wall_s": wall}))
     run = runs / f"{variant}_s{seed}"
     walls = {"train": _run(train_argv(variant, seed, runs))[1]}
     for motion in EVALS:
@@ -91,11 +113,10 @@ def record(variant: str, seeds: list[int], runs: Path, commit: str | None = None
         se = (math.sqrt(sum((r - mean) ** 2 for r in rates) / (len(rates) - 1) / len(rates))
               if len(rates) > 1 else None)
         command = "OMP_NUM_THREADS=1 " + " && ".join(" ".join(argv) for argv in (
-            [*COLLECT, "--out", str(runs / "handover_train300.npz")],
-            train_argv(variant, "{seed}", runs),
+            collect_argv(variant, runs), train_argv(variant, "{seed}", runs),
             eval_argv(runs / f"{variant}_s{{seed}}", motion)))
         where = "handed-over" if motion == "handover" else "resting"
-        write_record("grasp", f"{VARIANTS[variant][2]}_handover_finetune_{motion}",
+        write_record("grasp", f"{VARIANTS[variant][3]}_handover_finetune_{motion}",
                      title=f"{VARIANTS[variant][0]}, {where} objects, test split",
                      metric="success_rate", value=mean, se=se, seeds=seeds, n_episodes=200,
                      command=command, wall_s=round(sum(walls), 1), commit=commit,

@@ -4,11 +4,13 @@ PointNet (Qi et al. 2017) without its transform nets: one MLP shared by every po
 symmetric max-pool over the points, so the feature does not depend on the points' order. GA-DDPG
 used PointNet++; on this project's CPU one update with it costs ≈ 48× more (GRASPING.md).
 
-Per-point input: (x, y, z, is_gripper). The observed gripper control points are appended to the
-object cloud as extra points labelled 1, so the network sees where its fingers are relative to
-the object (the public code dropped them). The critic fuses the action *early*: a is broadcast
-to every point and concatenated to its input; `fusion="late"` appends a to the pooled feature
-instead. The remaining time (T − t)/T is appended to the pooled feature.
+Per-point input: (x, y, z, is_gripper), then any extra channels of the observed points (the
+env's ``point_age``: steps since the point was seen; 0 for the gripper points). The observed
+gripper control points are appended to the object cloud as extra points labelled 1, so the
+network sees where its fingers are relative to the object (the public code dropped them). The
+critic fuses the action *early*: a is broadcast to every point and concatenated to its input;
+`fusion="late"` appends a to the pooled feature instead. The remaining time (T − t)/T is
+appended to the pooled feature.
 
 Heads return raw outputs; ga_ddpg.py turns them into poses:
 - actor action head: a ∈ [-1, 1]^6 (tanh), the EE-frame delta (translation, rotation vector);
@@ -28,15 +30,19 @@ from tdrl.replay.grasp import PointObs
 
 ACT_DIM = 6
 GOAL_DIM = 9  # translation (3) + 6D rotation (6)
+POINT_DIM = 4  # x, y, z, is_gripper: the per-point input before any extra channel
 
 
 def point_features(obs: PointObs, action: torch.Tensor | None = None) -> torch.Tensor:
-    """(B, N [+6], 4 [+6]): xyz + is_gripper label per point, the action broadcast if given."""
-    pts = obs.points  # (B, N, 3)
-    feats = torch.cat([pts, torch.zeros_like(pts[..., :1])], dim=-1)
+    """(B, N [+6], 4 + E [+6]): xyz + is_gripper label + the E extra channels of obs.points
+    (E = 0 for (B, N, 3) points) per point, the action broadcast if given."""
+    pts = obs.points  # (B, N, 3 + E)
+    feats = torch.cat([pts[..., :3], torch.zeros_like(pts[..., :1]), pts[..., 3:]], dim=-1)
     if obs.gripper_points is not None:
-        gp = obs.gripper_points  # (B, 6, 3)
-        feats = torch.cat([feats, torch.cat([gp, torch.ones_like(gp[..., :1])], dim=-1)], dim=1)
+        gp = obs.gripper_points  # (B, 6, 3); extra channels 0: the gripper is seen now
+        extra = gp.new_zeros((*gp.shape[:-1], pts.shape[-1] - 3))
+        feats = torch.cat([feats, torch.cat([gp, torch.ones_like(gp[..., :1]), extra], dim=-1)],
+                          dim=1)
     if action is not None:  # early fusion: every point sees the action
         feats = torch.cat([feats, action[:, None, :].expand(-1, feats.shape[1], -1)], dim=-1)
     return feats
@@ -76,6 +82,23 @@ class LinearMaxPool(torch.autograd.Function):
         return grad_h, grad_w, grad_b
 
 
+def widen_point_input(state: dict[str, torch.Tensor], extra: int) -> dict[str, torch.Tensor]:
+    """A GraspActor / GraspCritic state dict whose encoder takes `extra` more per-point channels,
+    with the same outputs: the first layer's weight gains `extra` columns of zeros where
+    `point_features` puts the new channels (after is_gripper, before an early-fused action),
+    so the widened network ignores them until training gives those columns weight."""
+    key = "encoder.point_mlp.0.weight"
+    w = state[key]  # (C_out, 4 [+6])
+    cols = w.new_zeros((w.shape[0], extra))
+    return {**state, key: torch.cat([w[:, :POINT_DIM], cols, w[:, POINT_DIM:]], dim=1)}
+
+
+def extra_point_channels(state: dict[str, torch.Tensor], action_channels: int = 0) -> int:
+    """How many extra per-point channels (beyond xyz, is_gripper) a state dict's encoder
+    takes; `action_channels` = 6 for an early-fusion critic."""
+    return state["encoder.point_mlp.0.weight"].shape[1] - POINT_DIM - action_channels
+
+
 class PointNetEncoder(nn.Module):
     """Shared per-point MLP (ReLU after every layer) + max-pool: (B, N, C) → (B, widths[-1])."""
 
@@ -105,9 +128,9 @@ class GraspActor(nn.Module):
     """π_θ(s) with its own encoder; an action head and a goal-auxiliary head branch from the
     pooled feature, so the auxiliary loss shapes the encoder but never the action head."""
 
-    def __init__(self, widths: tuple[int, ...], hidden: tuple[int, ...]):
+    def __init__(self, widths: tuple[int, ...], hidden: tuple[int, ...], extra_channels: int = 0):
         super().__init__()
-        self.encoder = PointNetEncoder(4, widths)
+        self.encoder = PointNetEncoder(POINT_DIM + extra_channels, widths)
         feat = self.encoder.out_dim + 1  # + time left
         self.action_head = mlp((feat, *hidden, ACT_DIM), output_activation=nn.Tanh)
         self.goal_head = mlp((feat, *hidden, GOAL_DIM))
@@ -129,10 +152,11 @@ class GraspCritic(nn.Module):
     """Q_φ1, Q_φ2 (twin heads on one encoder that sees s and a) and a goal-auxiliary head."""
 
     def __init__(self, widths: tuple[int, ...], hidden: tuple[int, ...],
-                 fusion: Literal["early", "late"] = "early"):
+                 fusion: Literal["early", "late"] = "early", extra_channels: int = 0):
         super().__init__()
         self.fusion = fusion
-        self.encoder = PointNetEncoder(4 + (ACT_DIM if fusion == "early" else 0), widths)
+        self.encoder = PointNetEncoder(
+            POINT_DIM + extra_channels + (ACT_DIM if fusion == "early" else 0), widths)
         feat = self.encoder.out_dim + 1 + (ACT_DIM if fusion == "late" else 0)
         self.q_heads = nn.ModuleList(mlp((feat, *hidden, 1)) for _ in range(2))
         self.goal_head = mlp((feat, *hidden, GOAL_DIM))

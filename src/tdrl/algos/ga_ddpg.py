@@ -33,7 +33,7 @@ from tdrl.envs.grasp.objects import SPLITS
 from tdrl.errors import ConfigError
 from tdrl.evaluation import Policy
 from tdrl.nets import frozen_copy, polyak_update
-from tdrl.pointnet import GraspActor, GraspCritic
+from tdrl.pointnet import ACT_DIM, GraspActor, GraspCritic, extra_point_channels, widen_point_input
 from tdrl.replay.grasp import GraspBatch, obs_to_tensors
 
 
@@ -264,10 +264,14 @@ class GADDPG:
     _MODULES = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
 
     def __init__(self, cfg: Config, max_translation: float, max_rotation: float,
-                 device: torch.device | str = "cpu"):
+                 device: torch.device | str = "cpu", extra_channels: int = 0):
+        """`extra_channels`: per-point values beyond xyz in the observation (1 with the env's
+        point_age)."""
         self.cfg, self.max_t, self.max_r = cfg, max_translation, max_rotation
-        self.actor = GraspActor(cfg.point_widths, cfg.actor_hidden).to(device)
-        self.critic = GraspCritic(cfg.point_widths, cfg.critic_hidden, cfg.critic_fusion).to(device)
+        self.extra_channels = extra_channels
+        self.actor = GraspActor(cfg.point_widths, cfg.actor_hidden, extra_channels).to(device)
+        self.critic = GraspCritic(cfg.point_widths, cfg.critic_hidden, cfg.critic_fusion,
+                                  extra_channels).to(device)
         # targets copy the encoders too (the public code's had none)
         self.actor_targ, self.critic_targ = frozen_copy(self.actor), frozen_copy(self.critic)
         self.reset_optimizers()
@@ -381,19 +385,30 @@ class GADDPG:
             self.deploy_score = float(state["deploy_score"])
             self.deploy_step = int(state["deploy_step"])
 
-    def load_networks(self, state: dict[str, Any]) -> None:
-        """Actor, critic and targets from an agent state; optimisers and counters stay fresh."""
+    def load_networks(self, state: dict[str, Any]) -> int:
+        """Actor, critic and targets from an agent state; optimisers and counters stay fresh.
+        A state trained on fewer per-point channels is widened with zero weights for the new
+        ones (`widen_point_input`), so the networks compute what they computed before; returns
+        how many channels were added."""
+        fused = ACT_DIM if self.cfg.critic_fusion == "early" else 0
+        added = self.extra_channels - extra_point_channels(state["actor"])
         for k in ("actor", "critic", "actor_targ", "critic_targ"):
-            getattr(self, k).load_state_dict(state[k])
+            sub = state[k]
+            if added > 0:
+                have = extra_point_channels(sub, fused if k.startswith("critic") else 0)
+                sub = widen_point_input(sub, self.extra_channels - have)
+            getattr(self, k).load_state_dict(sub)
+        return max(added, 0)
 
 
 def load_policy(payload: dict[str, Any], device: str = "cpu") -> Policy:
     """The run's deterministic policy for one observation dict: the validation-selected actor
     where model selection kept one, else μ_θtarg with act_with_target, else μ_θ."""
     cfg, state = payload["config"], payload["state"]["agent"]
-    actor = GraspActor(tuple(cfg["point_widths"]), tuple(cfg["actor_hidden"]))
     weights = ("actor_deploy" if "actor_deploy" in state
                else "actor_targ" if cfg.get("act_with_target", False) else "actor")
+    actor = GraspActor(tuple(cfg["point_widths"]), tuple(cfg["actor_hidden"]),
+                       extra_point_channels(state[weights]))
     actor.load_state_dict(state[weights])
     actor.to(device).eval()
 

@@ -17,6 +17,7 @@ goals from hindsight, L_BC from its own successes (`self_bc`).
 from __future__ import annotations
 
 import shutil
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -93,18 +94,25 @@ def setup(cfg: Config, run: Run) -> Training:
     if not hasattr(raw, "ee_pose"):
         raise UserError(f"ga_ddpg needs tdrl/PandaGrasp-v0 (an expert), not {cfg.env}; use td3")
     expert = GraspExpert(env, cfg.expert_config()) if cfg.expert else None
-    agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, resolve_device(cfg.device))
+    dim = env.observation_space["points"].shape[-1]  # 3, or 4 with the env's point_age
+    agent = GADDPG(cfg, raw.config.max_translation, raw.max_rotation, resolve_device(cfg.device),
+                   extra_channels=dim - 3)
     n, gp = raw.config.num_points, raw.config.include_gripper_points
     t = Training(cfg, env, expert, DartNoise(cfg.dart_sigma, cfg.dart_push_prob), agent,
-                 GraspReplay(cfg.expert_buffer_size, n, gp, seed=cfg.seed + 1),
-                 GraspReplay(cfg.online_buffer_size, n, gp, seed=cfg.seed + 2), rng)
+                 GraspReplay(cfg.expert_buffer_size, n, gp, seed=cfg.seed + 1, point_dim=dim),
+                 GraspReplay(cfg.online_buffer_size, n, gp, seed=cfg.seed + 2, point_dim=dim), rng)
     if cfg.init_checkpoint is not None and run.resume_state is None:
         init = checkpoint.load(Path(cfg.init_checkpoint), algo="ga_ddpg")
         try:
-            agent.load_networks(init["state"]["agent"])
+            added = agent.load_networks(init["state"]["agent"])
         except RuntimeError as e:  # shape mismatch: another point_widths / hidden widths
             raise UserError(f"init_checkpoint '{cfg.init_checkpoint}' has other network widths "
                             f"than this config; pass the same --point-widths/--actor-hidden") from e
+        if added:
+            print(f"tdrl: init_checkpoint '{cfg.init_checkpoint}' sees {dim - 3 - added} value(s) "
+                  f"per point beyond xyz, this env {dim - 3}: its actor and critic gain {added} "
+                  f"zero-initialised input column(s) in their first PointNet layer, so the "
+                  f"policy starts as the checkpoint's", file=sys.stderr)
     if run.resume_state is not None:
         t.restore(run.resume_state)
     return t

@@ -26,7 +26,7 @@ from tdrl.replay.uniform import uniform_indices
 
 
 class PointObs(NamedTuple):
-    points: torch.Tensor  # (B, N, 3) object cloud in the EE frame
+    points: torch.Tensor  # (B, N, 3) object cloud in the EE frame; (B, N, 4) with point_age
     time_left: torch.Tensor  # (B, 1) (T − t)/T
     gripper_points: torch.Tensor | None  # (B, 6, 3) control points, or None when not observed
 
@@ -84,11 +84,13 @@ class Episode:
 class GraspReplay:
     """FIFO replay of grasping steps with expert and goal labels (uniform, seeded sampling)."""
 
-    def __init__(self, capacity: int, num_points: int, gripper_points: bool, seed: int = 0):
+    def __init__(self, capacity: int, num_points: int, gripper_points: bool, seed: int = 0,
+                 point_dim: int = 3):
         self.capacity, self.num_points, self.has_gripper = int(capacity), num_points, gripper_points
         c, n = self.capacity, num_points
-        self.points = torch.zeros((c, n, 3), dtype=torch.float16)
-        self.next_points = torch.zeros((c, n, 3), dtype=torch.float16)
+        # point_dim 4: the env's point_age column (whole steps, exact in float16)
+        self.points = torch.zeros((c, n, point_dim), dtype=torch.float16)
+        self.next_points = torch.zeros((c, n, point_dim), dtype=torch.float16)
         self.time_left = torch.zeros((c, 1))
         self.next_time_left = torch.zeros((c, 1))
         self.act = torch.zeros((c, 6))
@@ -157,9 +159,13 @@ class GraspReplay:
         n = int(state["size"])
         if n > self.capacity:
             raise ValueError(f"saved buffer holds {n} steps, capacity is {self.capacity}")
-        if state["points"].shape[1:] != self.points.shape[1:]:
+        if state["points"].shape[1:2] != self.points.shape[1:2]:
             raise ValueError(f"saved buffer has {state['points'].shape[1]} points per cloud, this "
                              f"config {self.num_points}; keep env_kwargs.num_points")
+        if state["points"].shape[2:] != self.points.shape[2:]:
+            raise ValueError(f"saved buffer has {state['points'].shape[2]} values per point, this "
+                             f"env {self.points.shape[2]}; collect the data with the same "
+                             f"env_kwargs.point_age")
         for k in self._ARRAYS:
             getattr(self, k)[:n] = state[k]
         self.pos, self.size = int(state["pos"]) % self.capacity, n

@@ -6,7 +6,7 @@ One row per env step, in episode order, with the arrays of `tdrl.replay.grasp.Gr
 
 | key | shape, dtype | meaning |
 |---|---|---|
-| `points`, `next_points` | (S, N, 3) float16 | object cloud in the EE frame at s_t and s_{t+1} |
+| `points`, `next_points` | (S, N, 3) float16 | object cloud in the EE frame at s_t, s_{t+1} (4: point_age) |
 | `time_left`, `next_time_left` | (S, 1) float32 | (T − t)/T at s_t and s_{t+1} |
 | `act` | (S, 6) float32 | executed action in [−1, 1] (DART-perturbed when `noise > 0`) |
 | `expert_act`, `has_expert` | (S, 6), (S,) | the clean expert label a*_t (DAgger / BC target) |
@@ -64,7 +64,8 @@ def collect_demonstrations(episodes: int, split: str = "train", seed: int = 0, n
         raise ValueError("pass the split as `split`, not in env_kwargs")
     env_cfg = GraspConfig(split=split, **kwargs)  # fails here, not in a Ray actor
     replay = GraspReplay(episodes * (env_cfg.horizon + 1), env_cfg.num_points,
-                         env_cfg.include_gripper_points, seed)
+                         env_cfg.include_gripper_points, seed,
+                         point_dim=4 if env_cfg.point_age else 3)
     starts, lengths, successes = [], [], []
     bar = Progress(episodes, f"collect {env_cfg.objects or split}", enabled=progress)
     runner = EpisodeRunner(split, seed, noise, kwargs, expert)

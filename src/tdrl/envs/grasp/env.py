@@ -68,6 +68,12 @@ class GraspConfig:
     """Camera frames the observed cloud is made of: 0 every frame of the episode (GA-DDPG's
     accumulation in the world frame); k > 0 the last k frames that saw the object, so an
     object that moves leaves no trail of points where it was."""
+    point_age: bool = False
+    """Give every observed point a 4th value, its age: how many agent steps ago its camera frame
+    was taken (0 for a frame of the current step), so a policy can tell where a moving object
+    was from where it is (``points`` then has shape (N, 4)). Needs ``cloud_memory`` ≥ 1; each
+    frame is de-duplicated on its own, so the points of the newest frame are exactly the cloud
+    of ``cloud_memory=1``."""
     render_size: tuple[int, int] = (320, 240)
     """Width and height of ``render()``'s third-person RGB frame."""
     motion: str = "none"
@@ -106,6 +112,9 @@ class GraspConfig:
             raise ValueError(f"motion={self.motion!r} is unknown; use one of {', '.join(MOTIONS)}")
         if self.cloud_memory < 0:
             raise ValueError(f"cloud_memory={self.cloud_memory} must be >= 0 (0: every frame)")
+        if self.point_age and self.cloud_memory < 1:
+            raise ValueError("point_age needs the frames kept apart: pass cloud_memory=2 (or "
+                             "any k >= 1) with it")
         if not 0.0 <= self.motion_prob <= 1.0:
             raise ValueError(f"motion_prob={self.motion_prob} must lie in [0, 1]")
         self.handover_config()  # validates the handover fields
@@ -548,8 +557,13 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.render_mode = render_mode
         cfg = self.config
         self._max_rotation = np.deg2rad(cfg.max_rotation_deg)
+        # with point_age a 4th column: steps since the point's frame, at most the horizon
+        high = np.full((cfg.num_points, 4 if cfg.point_age else 3), 2.0, np.float32)
+        low = -high
+        if cfg.point_age:
+            low[:, 3], high[:, 3] = 0.0, float(cfg.horizon)
         spaces: dict[str, gym.spaces.Space[Any]] = {
-            "points": gym.spaces.Box(-2.0, 2.0, (cfg.num_points, 3), np.float32),
+            "points": gym.spaces.Box(low, high, dtype=np.float32),
             "time_left": gym.spaces.Box(0.0, 1.0, (1,), np.float32),
         }
         if cfg.include_gripper_points:
@@ -565,7 +579,9 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.scene = PandaScene(cfg.split, cfg.camera_size, cfg.camera_fov, cfg.substeps,
                                 objects)
         self._frames: list[np.ndarray] = []  # cloud_memory > 0: the last frames' points
+        self._frame_steps: list[int] = []  # point_age: the step each of those frames was taken
         self._world_points = np.zeros((0, 3))
+        self._world_ages = np.zeros(0)  # point_age: steps since each world point was seen
         self._t = 0
         self._episode = 0
 
@@ -597,6 +613,10 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         """The accumulated object cloud in the world frame (M, 3), before resampling."""
         return self._world_points.copy()
 
+    def world_point_ages(self) -> np.ndarray:
+        """``point_age``: steps since each point of `world_points` was seen (M,)."""
+        return self._world_ages.copy()
+
     # ----- gymnasium API -----
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -612,7 +632,7 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._t = 0
         self._episode += 1
         self._world_points = np.zeros((0, 3))
-        self._frames = []
+        self._frames, self._frame_steps = [], []
         self._accumulate()
         return self._observation(), self._info(success=False)
 
@@ -645,6 +665,9 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     # ----- observation -----
     def _accumulate(self) -> None:
         new = self.scene.camera_object_points()
+        if self.config.point_age:
+            self._accumulate_aged(new)
+            return
         if self.config.cloud_memory:
             if len(new):  # a frame that missed the object keeps the last ones that saw it
                 self._frames = [*self._frames, new][-self.config.cloud_memory:]
@@ -653,16 +676,33 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             merged = np.concatenate([self._world_points, new]) if len(new) else self._world_points
         self._world_points = geo.voxel_downsample(merged, self.config.voxel_size)
 
+    def _accumulate_aged(self, new: np.ndarray) -> None:
+        """point_age: the last cloud_memory frames that saw the object, each de-duplicated on
+        its own (merged voxels would lose which frame a point came from), with their ages."""
+        k = self.config.cloud_memory
+        if len(new):
+            self._frames = [*self._frames, geo.voxel_downsample(new, self.config.voxel_size)][-k:]
+            self._frame_steps = [*self._frame_steps, self._t][-k:]
+        if self._frames:
+            self._world_points = np.concatenate(self._frames)
+            self._world_ages = np.concatenate([np.full(len(f), float(self._t - t))
+                                               for f, t in zip(self._frames, self._frame_steps,
+                                                               strict=True)])
+        else:
+            self._world_points, self._world_ages = np.zeros((0, 3)), np.zeros(0)
+
     def _observation(self) -> dict[str, np.ndarray]:
         cfg = self.config
         n = cfg.num_points
-        points = np.zeros((n, 3), np.float32)
+        points = np.zeros((n, 4 if cfg.point_age else 3), np.float32)
         m = len(self._world_points)
         if m:
             # Sample without replacement when there are enough points so none is duplicated.
             idx = self.np_random.choice(m, size=n, replace=m < n)
             local = geo.transform_points(geo.invert(self.scene.ee_pose()), self._world_points[idx])
-            points[:] = np.clip(local, -2.0, 2.0)
+            points[:, :3] = np.clip(local, -2.0, 2.0)
+            if cfg.point_age:
+                points[:, 3] = np.minimum(self._world_ages[idx], cfg.horizon)
         obs = {"points": points,
                "time_left": np.array([(cfg.horizon - self._t) / cfg.horizon], np.float32)}
         if cfg.include_gripper_points:
