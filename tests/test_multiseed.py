@@ -187,7 +187,12 @@ def test_group_resumes_from_the_newest_step_every_seed_has(tmp_path: Path) -> No
 @pytest.mark.parametrize("args, words", [
     (["sac", "--seeds", "3-1"], "--seeds takes a range"),
     (["sac", "--seeds", "x"], "--seeds takes a range"),
-    (["dqn", "--env", "CartPole-v1", "--seeds", "0-1"], "train dqn one seed at a time"),
+    (["ppo", "--env", "CartPole-v1", "--seeds", "0-1"], "train ppo one seed at a time"),
+    (["dqn", "--env", "CartPole-v1", "--seeds", "0-1", "--prioritized", "true"],
+     "drop --prioritized"),
+    (["dqn", "--env", "CartPole-v1", "--seeds", "0-1", "--network", "nature2015"],
+     "stacks MLP Q-networks"),
+    (["dqn", "--env", "CartPole-v1", "--seeds", "0-1", "--num-envs", "2"], "drop --num-envs"),
     (["sac", "--seed", "1", "--seeds", "0-1"], "either --seed N"),
     (["td3", "--seeds", "0-1", "--num-envs", "2"], "drop --num-envs"),
 ])
@@ -197,3 +202,193 @@ def test_bad_seeds_are_one_line_and_exit_2(args: list[str], words: str, tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0], err
     assert not (tmp_path / "g").exists()
+
+
+def test_dqn_image_observations_are_refused_in_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # a Dict observation with an image key, whose CNN is not stacked: refused before any dir
+    args = ["train", "dqn", "--env", "tdrl/PointGoal-v0", "--env-kwargs", "discrete=true,image=true",
+            "--seeds", "0-1", "--run-dir", str(tmp_path / "g"), "--quiet"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "stacks MLP Q-networks" in err[0], err
+    assert not (tmp_path / "g").exists()
+
+
+# ---- DQN ---------------------------------------------------------------------------------
+
+# rounds of 8 gradient steps every 16 env steps, φ⁻ ← φ every 20 updates (mid-round, so the
+# round's shared targets are split at the copy), on top of the CartPole preset (Double DQN,
+# Huber, max_grad_norm 10)
+DQN_TINY: dict[str, Any] = {"hidden_sizes": (32, 32), "batch_size": 32, "learning_starts": 100,
+                            "buffer_size": 10_000, "log_every": 100, "eval_episodes": 1,
+                            "checkpoint_every": 0, "train_freq": 16, "gradient_steps": 8,
+                            "target_update_interval": 20}
+DQN_NETS = ("q_net", "target_net")
+
+
+def _dqn_group(seeds: tuple[int, ...], run_dir: Path, **kw: Any) -> list[tdrl.TrainResult]:
+    return train_seeds("dqn", "CartPole-v1", seeds, run_dir=run_dir, progress=False,
+                       verbose=False, **{**DQN_TINY, **kw})
+
+
+def _dqn_agents(cfg: Any, n: int) -> list[Any]:
+    """n DQNAgents of CartPole built from one torch seed (equal networks), with equal D."""
+    import numpy as np
+
+    from tdrl.algos.dqn import DQNAgent
+    from tdrl.envs.vector import make_vec_env
+
+    envs = make_vec_env("CartPole-v1", 1, {})
+    agents = []
+    for _ in range(n):
+        torch.manual_seed(0)
+        agents.append(DQNAgent(cfg, envs, torch.device("cpu")))
+    envs.close()
+    rng = np.random.default_rng(1)
+    for _ in range(400):
+        obs, next_obs = rng.normal(size=(2, 1, 4)).astype(np.float32)
+        act, rew = rng.integers(2, size=1), rng.normal(size=1).astype(np.float32)
+        terminated, truncated = rng.random(1) < 0.05, rng.random(1) < 0.02
+        for agent in agents:
+            agent.store(obs, act, rew, next_obs, terminated, truncated, next_obs)
+    return agents
+
+
+@pytest.mark.parametrize("variant", [
+    {},  # Huber, plain target, φ's hand-written backward on the single-seed side
+    {"double": True, "loss": "mse", "max_grad_norm": 0.5},  # clipping active on every step
+    {"dueling": True, "n_step": 3, "tau": 0.5, "lr_end": 1e-4},
+    {"optimizer": "rmsprop"},
+])
+def test_stacked_dqn_update_is_the_single_seed_update(variant: dict[str, Any]) -> None:
+    """One seed stacked alone and the single-seed DQNAgent it came from, given the same D, the
+    same sampler seed and the same rounds (g gradient steps each, φ⁻ refreshed every C), stay
+    equal to float error; so do their ε-greedy actions from equal generators."""
+    import numpy as np
+
+    from tdrl.algos.dqn import Config, StackedDQN
+
+    cfg = Config(env="CartPole-v1", hidden_sizes=(32, 32), batch_size=16, lr=1e-3,
+                 total_steps=10_000, target_update_interval=12, **variant)
+    single, alone = _dqn_agents(cfg, 2)
+    start = {name: t.clone() for name, t in single.q_net.state_dict().items()}
+    stacked = StackedDQN([alone])
+    n_updates = 0
+    for step in range(1_000, 4_000, 500):  # rounds of 8 gradient steps
+        a = single.update(8, step, n_updates)
+        b = stacked.update(8, step, n_updates)[0]
+        n_updates += 8
+        for key in ("loss/td", "debug/q_mean", "debug/grad_norm"):
+            torch.testing.assert_close(b[key], a[key], atol=1e-5, rtol=1e-5, msg=key)
+    stacked.unstack(0)
+    for key in DQN_NETS:
+        for name, t in getattr(single, key).state_dict().items():
+            torch.testing.assert_close(getattr(alone, key).state_dict()[name], t, atol=1e-6,
+                                       rtol=0, msg=f"{key}.{name}")
+    one, two = single.optimizer.state_dict()["state"], alone.optimizer.state_dict()["state"]
+    for i in one:
+        for name in one[i]:
+            torch.testing.assert_close(two[i][name], one[i][name], atol=1e-6, rtol=1e-4)
+    # the network did move, so the equality above is not that of two untouched networks
+    assert max((single.q_net.state_dict()[n] - t).abs().max() for n, t in start.items()) > 1e-3
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    obs = np.random.default_rng(5).normal(size=(50, 1, 4)).astype(np.float32)
+    for s, step in zip(obs, range(0, 2_000, 40), strict=True):  # ε from 1 down to 0.05
+        assert single.explore(s, step, rng_a) == stacked.explore([s], step, [rng_b])[0]
+
+
+def test_gradient_clipping_is_per_seed() -> None:
+    from tdrl.fast import clip_grad_norm
+    from tdrl.loops.multiseed import clip_grad_norm_per_seed
+
+    gen = torch.Generator().manual_seed(0)
+    # seed 0's gradient is far above the bound, seed 1's below it
+    grads = [torch.randn(2, 5, 3, generator=gen), torch.randn(2, 3, generator=gen)]
+    for g in grads:
+        g[0] *= 10.0
+        g[1] *= 0.05
+    alone = [[g[k].clone() for g in grads] for k in range(2)]
+    norms = clip_grad_norm_per_seed(grads, 1.0)
+    for k in range(2):
+        torch.testing.assert_close(norms[k], clip_grad_norm(alone[k], 1.0))
+        for g, h in zip(grads, alone[k], strict=True):
+            torch.testing.assert_close(g[k], h)
+    assert norms[0] > 1.0 > norms[1]
+    torch.testing.assert_close(grads[1][1], alone[1][1])  # seed 1 untouched by seed 0's norm
+
+
+def test_dqn_seed_does_not_depend_on_the_other_seeds(tmp_path: Path) -> None:
+    # DQN draws no torch noise (ε-greedy coins from the loop's generator, minibatches from the
+    # sampler's), so a seed of a group is also `tdrl train dqn --seed 3`, to float error
+    # (max_grad_norm 0.5 clips most steps: one norm over all seeds would show here)
+    kw = {**DQN_TINY, "total_steps": 600, "max_grad_norm": 0.5}
+    single = tdrl.train("dqn", "CartPole-v1", seed=3, run_dir=tmp_path / "one", progress=False,
+                        verbose=False, **kw)
+    alone = _dqn_group((3,), tmp_path / "alone", **kw)[0]
+    among = _dqn_group((0, 3, 5), tmp_path / "among", **kw)
+    assert [r.config.seed for r in among] == [0, 3, 5]
+    a = _learner(single.run_dir)
+    assert a["optimizer"]["state"][0]["step"] == alone.summary["updates"] == 248
+    for other in (alone, among[1]):
+        b = _learner(other.run_dir)
+        for key in DQN_NETS:
+            for name, t in a[key].items():
+                assert b[key][name].shape == t.shape  # a single-seed run's shapes
+                torch.testing.assert_close(b[key][name], t, atol=ATOL, rtol=0,
+                                           msg=f"{key}.{name}")
+        assert torch.equal(b["memory"]["base"]["act"], a["memory"]["base"]["act"])
+        assert other.summary["updates"] == single.summary["updates"]
+    rows_a, rows_b = _rows(alone.run_dir), _rows(among[1].run_dir)
+    assert rows_a.keys() == rows_b.keys()
+    for step in rows_a:
+        for col in ("loss/td", "debug/grad_norm", "train/episode_return"):
+            if rows_a[step].get(col):
+                assert float(rows_b[step][col]) == pytest.approx(float(rows_a[step][col]),
+                                                                 rel=1e-3, abs=1e-4), (step, col)
+    # the group's seeds did train different agents (the comparisons above are not vacuous)
+    c = _learner(among[0].run_dir)
+    assert (c["q_net"]["head.0.weight"] - a["q_net"]["head.0.weight"]).abs().max() > 1e-2
+    # a seed's run dir evaluates like any DQN run's: the greedy policy its checkpoint holds
+    out = tdrl.evaluate(among[1].run_dir, episodes=1)
+    assert out["algo"] == "dqn" and out["seed"] == 3
+    assert out["return_mean"] == among[1].summary["eval_return_mean"]
+
+
+def test_dqn_seed_starts_as_its_single_seed_run(tmp_path: Path) -> None:
+    # no update (learning_starts > total_steps): the networks are the initial ones and D holds
+    # the uniform actions; both must be the single-seed run's, bit for bit
+    kw = {**DQN_TINY, "learning_starts": 1_000, "eval_episodes": 0}
+    single = tdrl.train("dqn", "CartPole-v1", seed=5, total_steps=250, run_dir=tmp_path / "one",
+                        progress=False, verbose=False, **kw)
+    group = train_seeds("dqn", "CartPole-v1", (2, 5), total_steps=250, run_dir=tmp_path / "g",
+                        progress=False, verbose=False, **kw)
+    a, b = _learner(single.run_dir), _learner(group[1].run_dir)
+    assert a.keys() == b.keys()  # the single-seed format: no extra key
+    for key in DQN_NETS:
+        for name, t in a[key].items():
+            assert torch.equal(t, b[key][name]), (key, name)
+    for key in ("obs", "act", "rew", "next_obs", "terminated"):
+        assert torch.equal(a["memory"]["base"][key], b["memory"]["base"][key]), key
+    assert torch.equal(a["sampler"]["generator"], b["sampler"]["generator"])
+
+
+def test_resumed_dqn_group_equals_uninterrupted(tmp_path: Path) -> None:
+    kw = {"eval_episodes": 0, "checkpoint_every": 160}
+    full = _dqn_group((0, 3), tmp_path / "full", total_steps=480, **kw)
+    _dqn_group((0, 3), tmp_path / "part", total_steps=300, **kw)  # stops mid-round, mid-episode
+    resumed = resume_seeds(tmp_path / "part", total_steps=480, progress=False, verbose=False)
+    for a_run, b_run in zip(full, resumed, strict=True):
+        a, b = _learner(a_run.run_dir), _learner(b_run.run_dir)
+        for key in DQN_NETS:
+            for name, t in a[key].items():
+                assert torch.equal(t, b[key][name]), (key, name)
+        for name in ("exp_avg", "exp_avg_sq", "step"):
+            assert torch.equal(a["optimizer"]["state"][0][name], b["optimizer"]["state"][0][name])
+        assert torch.equal(a["memory"]["base"]["obs"], b["memory"]["base"]["obs"])
+        assert torch.equal(a["sampler"]["generator"], b["sampler"]["generator"])
+        rows_a, rows_b = _rows(a_run.run_dir), _rows(b_run.run_dir)
+        assert rows_a.keys() == rows_b.keys()
+        for step in rows_a:
+            for col in ("loss/td", "train/epsilon", "train/episode_return"):
+                assert rows_a[step].get(col) == rows_b[step].get(col), (step, col)

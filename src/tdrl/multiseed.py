@@ -25,8 +25,8 @@ from tdrl.run import Run, read_run_config
 from tdrl.utils import set_threads
 
 GROUP_FILE = "group.yaml"
-# the algorithms whose module has `train_seeds` (a stacked learner)
-MULTISEED_ALGOS = ("sac", "td3", "ddpg")
+# the algorithms whose module has `train_seeds` (a stacked learner), and maybe `check_seeds(cfg)`
+MULTISEED_ALGOS = ("sac", "td3", "ddpg", "dqn")
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -96,6 +96,9 @@ def train_seeds(algo: str, env: Any = None, seeds: tuple[int, ...] | str = (0,),
     check_custom_env(cfg.env, cfg.env_kwargs)
     if cfg.num_envs != 1:  # before any dir exists
         raise ConfigError("--seeds gives each seed one env; drop --num-envs")
+    check = getattr(spec.load_module(), "check_seeds", None)  # what the algorithm cannot stack
+    if check is not None:
+        check(cfg)
     group_dir = Path(run_dir) if run_dir is not None else default_group_dir(algo, cfg.env, seeds)
     if is_group_dir(group_dir) or (group_dir / "config.yaml").exists():
         raise UserError(f"'{group_dir}' already holds a run; pass --resume {group_dir} to "

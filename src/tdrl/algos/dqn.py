@@ -14,7 +14,9 @@ Termination stops bootstrapping; truncation (time limit) bootstraps from the tru
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -34,8 +36,10 @@ from tdrl.envs.vector import make_vec_env
 from tdrl.errors import ConfigError, UserError
 from tdrl.evaluation import Policy
 from tdrl.fast import apply_gradients, clip_grad_norm
+from tdrl.loops import multiseed
+from tdrl.loops.multiseed import StackedSampler, clip_grad_norm_per_seed
 from tdrl.loops.offpolicy import train_offpolicy
-from tdrl.nets import hard_update, mlp, polyak_update
+from tdrl.nets import StackedMLP, hard_update, mlp, polyak_update
 from tdrl.policy import TrainedPolicy, epsilon_greedy
 from tdrl.replay import FrameReplay, PrioritizedSampler, Sample, UniformSampler, VectorReplay
 from tdrl.run import Run
@@ -49,12 +53,13 @@ def td_target(rew: torch.Tensor, terminated: torch.Tensor, discount: torch.Tenso
               ) -> torch.Tensor:
     """y = r + γ^m (1 − terminated) max_a' Q_φ⁻(s', a'); Double DQN evaluates φ's argmax with φ⁻.
 
-    rew, terminated, discount: (B,); next_q_*: (B, A). `discount` is γ (γ^m for n-step).
+    rew, terminated, discount: (..., B); next_q_*: (..., B, A). `discount` is γ (γ^m for
+    n-step). A leading dimension is one agent per seed (`StackedDQN`).
     """
     if next_q_online is None:
-        next_v = next_q_target.max(dim=1).values
+        next_v = next_q_target.max(dim=-1).values
     else:  # the online net picks a', the target net values it (decouples selection from value)
-        next_v = next_q_target.gather(1, next_q_online.argmax(dim=1, keepdim=True)).squeeze(1)
+        next_v = next_q_target.gather(-1, next_q_online.argmax(dim=-1, keepdim=True)).squeeze(-1)
     return rew + discount * (1.0 - terminated) * next_v
 
 
@@ -62,14 +67,14 @@ def dqn_loss(q_sa: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None,
              kind: str) -> torch.Tensor:
     """(1/N) Σ w_i ℓ(Q_φ(s_i, a_i) − y_i); ℓ = square (lecture) or Huber (2015's error clipping).
 
+    q_sa, y, weights: (..., B) → (...): one loss per seed (`StackedDQN`), whose sum is descended.
     `weights` None means w_i = 1 (uniform replay): the same mean without a multiply by ones.
     """
-    reduction = "mean" if weights is None else "none"
     if kind == "mse":
-        per_sample = F.mse_loss(q_sa, y, reduction=reduction)
+        per_sample = F.mse_loss(q_sa, y, reduction="none")
     else:  # Huber with δ = 1: quadratic in |δ| ≤ 1, linear beyond, i.e. the gradient is clipped
-        per_sample = F.smooth_l1_loss(q_sa, y, reduction=reduction, beta=1.0)
-    return per_sample if weights is None else (weights * per_sample).mean()
+        per_sample = F.smooth_l1_loss(q_sa, y, reduction="none", beta=1.0)
+    return (per_sample if weights is None else weights * per_sample).mean(dim=-1)
 
 
 def targets(q_net: nn.Module, target_net: nn.Module, sample: Sample, double: bool
@@ -88,24 +93,30 @@ def update(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optim
     """One gradient step on the DQN loss; returns detached tensors (no host sync here).
 
     `y` may be passed in when it was computed for several minibatches at once (same φ⁻).
+    With K seeds stacked (`StackedDQN`) every tensor has a leading seed dimension and the
+    metrics are (K,): one loss, one gradient norm per seed.
     """
     b = sample.batch
     if y is None:
         y = targets(q_net, target_net, sample, cfg.double)
-    act = b.act.long().view(-1, 1)  # (B, 1)
+    act = b.act.long().unsqueeze(-1)  # (..., B, 1)
     params = optimizer.param_groups[0]["params"]
     layers = getattr(q_net, "relu_mlp", None)
     if layers is not None and len(params) == 2 * len(layers) and params[0] is layers[0].weight:
         loss, q_sa, grads = fast.mlp_loss_and_grads(layers, b.obs, act, y, sample.weights,
                                                      cfg.loss, dqn_loss)
     else:
-        q_sa = q_net(b.obs).gather(1, act).squeeze(1)  # Q_φ(s_i, a_i), (B,)
-        loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)
-        grads = list(torch.autograd.grad(loss, params))  # ∇_φ L; φ⁻ and s take no part
-    grad_norm = (clip_grad_norm(grads, cfg.max_grad_norm) if cfg.max_grad_norm is not None
-                 else torch.zeros(()))
-    apply_gradients(optimizer, grads)
-    metrics = {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(),
+        q_sa = q_net(b.obs).gather(-1, act).squeeze(-1)  # Q_φ(s_i, a_i), (..., B)
+        loss = dqn_loss(q_sa, y, sample.weights, cfg.loss)  # (...)
+        # ∇_φ L; φ⁻ and s take no part; stacked seeds share no parameter, so the sum of their
+        # losses gives each seed its own gradient
+        grads = list(torch.autograd.grad(loss.sum(), params))
+    # the global norm is each agent's own: clipped per seed, never over all seeds together
+    clip = clip_grad_norm if loss.dim() == 0 else clip_grad_norm_per_seed
+    grad_norm = (clip(grads, cfg.max_grad_norm) if cfg.max_grad_norm is not None
+                 else torch.zeros(loss.shape))
+    apply_gradients(optimizer, grads)  # Adam is elementwise: K seeds' optimisers in one
+    metrics = {"loss/td": loss.detach(), "debug/q_mean": q_sa.detach().mean(dim=-1),
                "debug/grad_norm": grad_norm}
     if sample.weights is not None:  # prioritised replay's new priorities |δ_i|
         metrics["td_abs"] = (q_sa.detach() - y).abs()
@@ -373,9 +384,7 @@ class DQNAgent:
         cfg = self.cfg
         if isinstance(self.sampler, PrioritizedSampler):
             self.sampler.beta = linear_schedule(cfg.per_beta_start, 1.0, cfg.total_steps, step)
-        if cfg.lr_end is not None:  # set before each round, as SB3 does for its schedules
-            self.optimizer.param_groups[0]["lr"] = linear_schedule(cfg.lr, cfg.lr_end,
-                                                                   cfg.total_steps, step)
+        _schedule_lr(self.optimizer, cfg, step)
         metrics = _train_round(self.q_net, self.target_net, self.optimizer, self.sampler, cfg,
                                n, n_updates)
         return metrics | {"train/epsilon": torch.tensor(self.epsilon(step))}
@@ -401,6 +410,12 @@ class DQNAgent:
             self.sampler.load_state_dict(state["sampler"])
 
 
+def _schedule_lr(optimizer: torch.optim.Optimizer, cfg: Config, step: int) -> None:
+    if cfg.lr_end is not None:  # set before each round, as SB3 does for its schedules
+        optimizer.param_groups[0]["lr"] = linear_schedule(cfg.lr, cfg.lr_end, cfg.total_steps,
+                                                          step)
+
+
 def train(cfg: Config, run: Run) -> dict[str, Any]:
     return train_offpolicy(cfg, run, lambda envs, device: DQNAgent(cfg, envs, device),
                            make_envs=lambda: make_train_envs(cfg),
@@ -408,15 +423,119 @@ def train(cfg: Config, run: Run) -> dict[str, Any]:
                            update_every=cfg.train_freq)
 
 
+# ---- many seeds in one process (`tdrl train dqn --seeds 0-7`) -----------------------------
+
+
+class StackedQNetwork(nn.Module):
+    """K seeds' MLP `QNetwork`s as one: QNetwork's parameter names with a leading seed dimension
+    (seed k's state dict is the stacked one indexed by k), each Linear a `StackedLinear`, so
+    every layer of all K networks is one batched product: (K, B, |S|) → (K, B, |A|)."""
+
+    def __init__(self, nets: Sequence[QNetwork]):
+        super().__init__()
+        self.dueling = nets[0].dueling
+        self.features = (StackedMLP([n.features for n in nets])  # type: ignore[misc]
+                         if isinstance(nets[0].features, nn.Sequential) else nn.Identity())
+        if self.dueling:
+            self.value = StackedMLP([n.value for n in nets])
+            self.advantage = StackedMLP([n.advantage for n in nets])
+        else:
+            self.head = StackedMLP([n.head for n in nets])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = self.features(obs.float())
+        if not self.dueling:
+            return self.head(x)
+        adv = self.advantage(x)  # as QNetwork, the mean over each seed's own actions
+        return self.value(x) + adv - adv.mean(dim=-1, keepdim=True)
+
+
+def check_seeds(cfg: Config) -> None:
+    """What `--seeds` does not stack, refused before any run dir exists."""
+    if cfg.prioritized:
+        raise UserError("--seeds samples each seed's replay uniformly; drop --prioritized, or "
+                        "train prioritised replay one seed per process (--seed N)")
+    frames = is_atari(cfg.env) or cfg.network in ("dqn2013", "nature2015")
+    if not frames:  # a Dict observation's image keys would get CNNs too: look at the env
+        envs = make_train_envs(cfg)  # Dict observations packed, as training sees them
+        spaces = check_spaces(envs.single_observation_space, envs.single_action_space, "dqn",
+                              cfg.env, actions="discrete", observations="any")
+        envs.close()
+        frames = len(spaces.obs_shape) != 1 or bool(spaces.image_keys)
+    if frames:
+        raise UserError(f"--seeds stacks MLP Q-networks over vector observations, not the "
+                        f"CNNs of '{cfg.env}''s images; train one seed per process (--seed N) "
+                        f"instead")
+
+
+class StackedDQN:
+    """K seeds' `DQNAgent`s learning as one (`tdrl.loops.multiseed`): Q_φ and Q_φ⁻ stacked, one
+    optimiser over the stacked tensors (elementwise: K independent ones), each seed's
+    minibatches from its own D by its own generator. The gradient step is `update` above with
+    a leading seed dimension; each agent keeps its D, ε schedule and the single-seed state it
+    checkpoints (`unstack`)."""
+
+    def __init__(self, agents: Sequence[DQNAgent]):
+        first = agents[0]
+        self.agents, self.cfg, self.device = list(agents), first.cfg, first.device
+        self.q_net = StackedQNetwork([a.q_net for a in agents])
+        self.target_net = StackedQNetwork([a.target_net for a in agents]).requires_grad_(False)
+        self.optimizer = _optimizer(self.cfg, self.q_net)
+        # the seeds' optimiser moments and step (as created, or restored from their checkpoints)
+        self.optimizer.load_state_dict(
+            multiseed.stack_states([a.optimizer.state_dict() for a in agents]))
+        self.sampler = multiseed.StackedSampler([a.sampler for a in agents])  # type: ignore[misc]
+
+    def explore(self, obs: Sequence[np.ndarray], step: int,
+                rngs: Sequence[np.random.Generator]) -> list[np.ndarray]:
+        """ε-greedy for every seed: seed k's coin and uniform action from its own generator, the
+        draws `DQNAgent.explore` makes in its order; all seeds' argmax in one batched forward."""
+        eps, n_actions = self.agents[0].epsilon(step), self.agents[0].spaces.act_dim
+        coins = [rng.random(1) < eps for rng in rngs]
+        uniform = [rng.integers(n_actions, size=1) for rng in rngs]
+        if all(c.all() for c in coins):
+            return uniform
+        with torch.inference_mode():
+            s = torch.as_tensor(np.stack(obs), device=self.device)  # (K, 1, |S|)
+            greedy = self.q_net(s).argmax(dim=-1).cpu().numpy()  # (K, 1)
+        return [np.where(c, u, g) for c, u, g in zip(coins, uniform, greedy, strict=True)]
+
+    def update(self, n: int, step: int, n_updates: int) -> list[dict[str, torch.Tensor]]:
+        """One round: n gradient steps of every seed, φ⁻ refreshed every C of them."""
+        _schedule_lr(self.optimizer, self.cfg, step)
+        metrics = _train_round(self.q_net, self.target_net, self.optimizer, self.sampler,
+                               self.cfg, n, n_updates)
+        eps = torch.tensor(self.agents[0].epsilon(step))
+        return [{key: value[k] for key, value in metrics.items()} | {"train/epsilon": eps}
+                for k in range(len(self.agents))]
+
+    def unstack(self, k: int) -> None:
+        agent = self.agents[k]
+        for name in ("q_net", "target_net", "optimizer"):
+            getattr(agent, name).load_state_dict(
+                multiseed.unstack_state(getattr(self, name).state_dict(), k))
+
+
+def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path
+                ) -> list[dict[str, Any]]:
+    """`tdrl train dqn --seeds 0-7`: the seeds in one process, their Q-networks stacked."""
+    group = multiseed.SeedGroup(lambda cfg, envs, device: DQNAgent(cfg, envs, device),
+                                lambda agents: StackedDQN([a.base for a in agents]))
+    return multiseed.train_group(cfgs, runs, group_dir, group, cfgs[0].train_freq,
+                                 make_train_envs, make_eval_env)
+
+
 def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
-                 sampler: UniformSampler | PrioritizedSampler, cfg: Config, n_updates: int,
+                 sampler: UniformSampler | PrioritizedSampler | StackedSampler, cfg: Config,
+                 n_updates: int,
                  updates: int) -> dict[str, torch.Tensor]:
     """`n_updates` gradient steps; the target net is refreshed every C of them."""
-    uniform = isinstance(sampler, UniformSampler)
+    uniform = not isinstance(sampler, PrioritizedSampler)
     if uniform:  # D does not change during a round: draw all minibatches at once (fewer ops)
         big = sampler.sample(n_updates * cfg.batch_size, cfg.gamma, cfg.n_step)
-        chunks = list(zip(*(t.split(cfg.batch_size) for t in (*big.batch, big.discount, big.idx)),
-                          strict=True))
+        rows = big.discount.dim() - 1  # the sample's rows: (N,), or (K, N) for K stacked seeds
+        chunks = list(zip(*(t.split(cfg.batch_size, dim=rows)
+                            for t in (*big.batch, big.discount, big.idx)), strict=True))
     metrics: dict[str, torch.Tensor] = {}
     segment: list[torch.Tensor] = []
     for i in range(n_updates):
@@ -456,14 +575,18 @@ def _segment_targets(target_net: nn.Module, big: Sample, start: int, n_updates: 
     # at most ~1k rows per forward: their activations (1k × 256 floats = 1 MB) stay in cache, and
     # measured ~15% less time per update than one forward over all 8,192 rows of a round
     end = min(n_updates, start + to_copy, start + max(1, _TARGET_ROWS // cfg.batch_size))
-    lo, hi = start * cfg.batch_size, end * cfg.batch_size
-    b = big.batch
+    lo, n = start * cfg.batch_size, (end - start) * cfg.batch_size
+    b, rows = big.batch, big.discount.dim() - 1  # rows: dim 1 with a leading seed dimension
+
+    def part(t: torch.Tensor) -> torch.Tensor:
+        return t.narrow(rows, lo, n)
+
     with torch.no_grad():
-        next_q_target = target_net(b.next_obs[lo:hi])  # (segment B, A)
+        next_q_target = target_net(part(b.next_obs))  # (..., segment B, A)
         if cfg.double:
-            return list(next_q_target.split(cfg.batch_size))
-        y = td_target(b.rew[lo:hi], b.terminated[lo:hi], big.discount[lo:hi], next_q_target)
-    return list(y.split(cfg.batch_size))
+            return list(next_q_target.split(cfg.batch_size, dim=rows))
+        y = td_target(part(b.rew), part(b.terminated), part(big.discount), next_q_target)
+    return list(y.split(cfg.batch_size, dim=rows))
 
 
 def _optimizer(cfg: Config, q_net: nn.Module) -> torch.optim.Optimizer:
