@@ -52,6 +52,7 @@ def trial_info(out: Path) -> dict[str, dict]:
     (["--grid", "lr=2.0"], ["lr must be in [0, 1]"]),  # the Config's own validation
     (["--grid", "seed=1,2"], ["--seeds"]),
     (["--seeds", "4-1"], ["--seeds"]),
+    (["--stack-seeds"], ["--stack-seeds", "not q_learning"]),  # no stacked q_learning
 ])
 def test_bad_grid_is_one_line_before_any_trial(tmp_path: Path, capsys: pytest.CaptureFixture,
                                                grid: list[str], words: list[str]) -> None:
@@ -92,6 +93,42 @@ def test_two_by_two_sweep_and_report(ray_address: str, tmp_path: Path,
     assert [c["overrides"] for c in report["configs"]] == [{"lr": 0.1}, {"lr": 0.5}]
     assert [c["seeds"] for c in report["configs"]] == [[0, 1], [0, 1]]
     assert all(c["env"] == "tdrl/GridWorld-v0" and c["iqm"] is not None for c in report["configs"])
+
+
+def test_stacked_seeds_are_one_trial_per_grid_point(ray_address: str, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
+    """--stack-seeds: each grid point's seeds train as one `--seeds` group (one trial), whose
+    seed dirs are what `tdrl train sac --seeds` writes and what `tdrl report` reads."""
+    from tdrl.multiseed import train_seeds
+
+    out = tmp_path / "sw"
+    flags = ["--total-steps", "300", "--learning-starts", "100", "--batch-size", "32",
+             "--eval-episodes", "1", "--actor-hidden", "32,32", "--critic-hidden", "32,32",
+             "--checkpoint-every", "0"]
+    assert main(["sweep", "sac", "--env", "Pendulum-v1", "--seeds", "0-1", "--stack-seeds",
+                 "--grid", "critic_lr=1e-3,3e-4", "--out", str(out), *flags]) == 0
+    assert "2 seeds stacked in each trial" in capsys.readouterr().out
+    info = trial_info(out)
+    assert sorted(info) == ["Pendulum-v1_critic_lr=0.0003_s0-1", "Pendulum-v1_critic_lr=0.001_s0-1"]
+    assert all(i["status"] == "done" for i in info.values())
+    summary = next(iter(info.values()))["summary"]
+    assert {"summary/seed_0/eval_return_mean", "summary/seed_1/eval_return_mean"} <= set(summary)
+    assert summary["summary/eval_return_mean"] == pytest.approx(
+        (summary["summary/seed_0/eval_return_mean"] + summary["summary/seed_1/eval_return_mean"]) / 2)
+    # the trial is the group `tdrl train sac --seeds 0-1` trains, bit for bit
+    trial = next(t for t in load_spec(out).trials if t.overrides == {"critic_lr": 0.001})
+    direct = train_seeds("sac", "Pendulum-v1", (0, 1), run_dir=tmp_path / "direct",
+                         progress=False, verbose=False, critic_lr=1e-3, use_preset=False,
+                         **{k: v for k, v in trial.config.items()
+                            if k not in ("env", "seed", "critic_lr")})
+    for seed_dir, result in zip(trial.run_dirs(out / "runs"), direct, strict=True):
+        a = checkpoint.load(checkpoint.latest_checkpoint(seed_dir / "checkpoints"))
+        b = checkpoint.load(checkpoint.latest_checkpoint(result.run_dir / "checkpoints"))
+        _assert_same(a["state"]["agent"]["learner"], b["state"]["agent"]["learner"])
+    assert main(["report", str(out), "--json", "--reps", "200"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [c["seeds"] for c in report["configs"]] == [[0, 1], [0, 1]]
+    assert report["trial_status"] == {"done": 4}
 
 
 def test_killed_trial_is_retried_and_ends_identical_to_its_twin(ray_address: str, tmp_path: Path,

@@ -67,13 +67,14 @@ def collect_configs(directory: Path) -> list[ConfigRuns]:
         spec = load_spec(directory)
         configs: dict[str, ConfigRuns] = {}
         for t in spec.trials:
-            run_dir = directory / "runs" / t.label
-            if not (run_dir / "metrics.csv").exists():
-                continue  # never started: it has no numbers to report
-            key = json.dumps([t.env, t.overrides], sort_keys=True)
-            group = configs.setdefault(key, ConfigRuns(t.env, dict(t.overrides)))
-            group.run_dirs.append(run_dir)
-            group.seeds.append(t.seed)
+            for run_dir, seed in zip(t.run_dirs(directory / "runs"), t.seeds or [t.seed],
+                                     strict=True):
+                if not (run_dir / "metrics.csv").exists():
+                    continue  # never started: it has no numbers to report
+                key = json.dumps([t.env, t.overrides], sort_keys=True)
+                group = configs.setdefault(key, ConfigRuns(t.env, dict(t.overrides)))
+                group.run_dirs.append(run_dir)
+                group.seeds.append(seed)
         return list(configs.values())
     run_dirs = sorted({p.parent for p in directory.rglob("config.yaml")
                        if (p.parent / "metrics.csv").exists()})
@@ -315,7 +316,9 @@ def _statuses(configs: list[ConfigRuns]) -> dict[str, int]:
     counts: dict[str, int] = {}
     for c in configs:
         for r in c.run_dirs:
-            status = _read_json(r / TRIAL_FILE).get("status", "unknown")
+            # a stacked trial's trial.json is its group's, one folder up from each seed
+            info = _read_json(r / TRIAL_FILE) or _read_json(r.parent / TRIAL_FILE)
+            status = info.get("status", "unknown")
             counts[status] = counts.get(status, 0) + 1
     return counts
 

@@ -7,6 +7,11 @@ process dies (`--max-failures`) and restores an interrupted sweep (`--resume DIR
 tolerance uses tdrl's own checkpoints: a trial's run dir is fixed by its label, so a retried
 trial finds its latest `checkpoints/step_N.pt` and continues with `tdrl train --resume`
 semantics; where tdrl's resume is exact the retried trial ends identical to an uninterrupted one.
+
+With `--stack-seeds` (SAC, TD3, DDPG and the other algorithms of `tdrl.multiseed`) the seeds of
+one env × grid point are one trial: a `tdrl train ALGO --seeds` group in one process, its
+networks stacked, under DIR/runs/<label>/seed_<k>; a retried group resumes from the newest step
+all its seeds have checkpointed.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ EXAMPLES = """examples:
   tdrl sweep q_learning --env tdrl/GridWorld-v0 --seeds 0-4 --grid lr=0.1,0.5 --out sweeps/ql
   tdrl sweep dqn --env CartPole-v1 --seeds 0-4 --grid double=false,true --total-steps 20000 --out sweeps/dqn
   tdrl sweep sac --env Pendulum-v1 --seeds 0-2 --grid 'critic_hidden=[64,64],[256,256]' --out sweeps/sac
+  tdrl sweep td3 --env Pendulum-v1 --seeds 0-7 --stack-seeds --grid critic_lr=1e-3,3e-4 --out sweeps/td3
   tdrl sweep ppo --env CartPole-v1 --seeds 0-4 --out /shared/sweeps/ppo --address auto
   tdrl sweep --resume sweeps/dqn
   tdrl report sweeps/dqn
@@ -50,13 +56,23 @@ EXAMPLES = """examples:
 
 @dataclass(frozen=True)
 class Trial:
-    """One run of the sweep: an env, a grid point, a seed, and its fully resolved config."""
+    """One run of the sweep: an env, a grid point, a seed, and its fully resolved config; with
+    `seeds`, a group of those seeds trained in one process (`config` is the first seed's)."""
 
     label: str
     env: str
     overrides: dict[str, Any]
     seed: int
     config: dict[str, Any]
+    seeds: list[int] | None = None
+
+    def run_dirs(self, runs: Path) -> list[Path]:
+        """The run dir of each of its seeds, under the sweep's DIR/runs."""
+        if self.seeds is None:
+            return [runs / self.label]
+        from tdrl.multiseed import seed_dir
+
+        return [seed_dir(runs / self.label, s) for s in self.seeds]
 
 
 @dataclass(frozen=True)
@@ -70,19 +86,20 @@ class SweepSpec:
     cpus_per_trial: float = 1.0
     max_failures: int = 2
     trials: tuple[Trial, ...] = field(default=())
+    stack_seeds: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "envs": list(self.envs), "grid": self.grid,
                 "seeds": list(self.seeds), "fixed": self.fixed,
                 "cpus_per_trial": self.cpus_per_trial, "max_failures": self.max_failures,
-                "command": " ".join(sys.argv),
+                "stack_seeds": self.stack_seeds, "command": " ".join(sys.argv),
                 "trials": [t.__dict__ for t in self.trials]}
 
     @classmethod
     def from_json(cls, data: dict[str, Any], out: Path) -> SweepSpec:
         return cls(data["algo"], tuple(data["envs"]), data["grid"], tuple(data["seeds"]),
                    data["fixed"], out, data["cpus_per_trial"], data["max_failures"],
-                   tuple(Trial(**t) for t in data["trials"]))
+                   tuple(Trial(**t) for t in data["trials"]), data.get("stack_seeds", False))
 
 
 # ---- parsing and validation: everything is checked before Ray starts ----------------------
@@ -199,27 +216,47 @@ def _slug(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9.+-]", "_", text)
 
 
-def trial_label(env: str, overrides: dict[str, Any], seed: int) -> str:
+def trial_label(env: str, overrides: dict[str, Any], seed: int | str) -> str:
     parts = [env.replace("/", "-")] + [f"{k}={_slug(v)}" for k, v in overrides.items()] + [f"s{seed}"]
     return re.sub(r"[^A-Za-z0-9.=+_-]", "_", "_".join(parts))
 
 
+def check_stackable(algo: str, fixed: dict[str, Any]) -> None:
+    """A one-line UserError unless `--stack-seeds` can train `algo` with these settings."""
+    from tdrl.multiseed import MULTISEED_ALGOS
+
+    if algo not in MULTISEED_ALGOS:
+        raise UserError(f"--stack-seeds trains {', '.join(MULTISEED_ALGOS)} as one process per "
+                        f"grid point, not {algo}; drop --stack-seeds (one trial per seed)")
+    if fixed.get("num_envs", 1) != 1:
+        raise UserError("--stack-seeds gives each seed one env; drop --num-envs")
+
+
 def plan_trials(algo: str, envs: tuple[str, ...], grid: dict[str, list[Any]], seeds: tuple[int, ...],
-                fixed: dict[str, Any]) -> tuple[Trial, ...]:
-    """The Cartesian product envs × grid points × seeds, each config resolved and validated."""
+                fixed: dict[str, Any], stack_seeds: bool = False) -> tuple[Trial, ...]:
+    """The Cartesian product envs × grid points × seeds, each config resolved and validated;
+    with `stack_seeds`, one trial per env × grid point holding all the seeds."""
     from tdrl.api import resolve_config
     from tdrl.config import to_dict
 
     points = [dict(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())]
     trials = []
     for env, point in itertools.product(envs, points):
+        configs = []
         for seed in seeds:
             try:
                 cfg = resolve_config(algo, env, **{**fixed, **point, "seed": seed})
             except ConfigError as e:
                 where = ", ".join(f"{k}={v}" for k, v in point.items())
                 raise ConfigError(f"{e} (in the trial on {env}{', ' + where if where else ''})") from None
-            trials.append(Trial(trial_label(env, point, seed), env, point, seed, to_dict(cfg)))
+            configs.append(to_dict(cfg))
+        if stack_seeds:
+            span = f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
+            trials.append(Trial(trial_label(env, point, span), env, point, seeds[0], configs[0],
+                                list(seeds)))
+        else:
+            trials += [Trial(trial_label(env, point, seed), env, point, seed, config)
+                       for seed, config in zip(seeds, configs, strict=True)]
     labels = [t.label for t in trials]
     if len(set(labels)) != len(labels):
         dup = next(lbl for lbl in labels if labels.count(lbl) > 1)
@@ -271,12 +308,15 @@ def run_trial(config: dict[str, Any]) -> None:
 
     trial = Trial(**config["trial"])
     run_dir = Path(config["out"]) / "runs" / trial.label
+    # the metrics Tune is shown: the run's, or a group's first seed's
+    metrics_csv = trial.run_dirs(run_dir.parent)[0] / "metrics.csv"
     info_path = run_dir / TRIAL_FILE
     info = _read_json(info_path)
     if info.get("status") == "done":  # finished before the driver was killed: report, no rerun
-        tune.report({**latest_metrics(run_dir / "metrics.csv"), **_numbers(info.get("summary", {}))})
+        tune.report({**latest_metrics(metrics_csv), **_numbers(info.get("summary", {}))})
         return
-    resume = checkpoint.latest_checkpoint(run_dir / "checkpoints") is not None
+    resume = any(checkpoint.latest_checkpoint(d / "checkpoints") is not None
+                 for d in trial.run_dirs(run_dir.parent))
     if not resume and run_dir.exists():  # died before its first checkpoint: nothing to keep
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -291,6 +331,9 @@ def run_trial(config: dict[str, Any]) -> None:
     def work() -> None:
         try:
             track = config.get("track", "none")
+            if trial.seeds is not None:
+                outcome["summary"] = _train_group(config["algo"], trial, run_dir, resume)
+                return
             if resume:
                 result = train(resume=run_dir, progress=False, verbose=False, track=track)
             else:
@@ -304,7 +347,7 @@ def run_trial(config: dict[str, Any]) -> None:
     # training runs in a helper thread so that this one can forward metrics while it runs
     worker = threading.Thread(target=work, name=f"tdrl-{trial.label}", daemon=True)
     worker.start()
-    _forward_metrics(worker, run_dir / "metrics.csv")
+    _forward_metrics(worker, metrics_csv)
     if "error" in outcome:
         info["status"] = "failed"
         info["error"] = (str(outcome["error"]) or repr(outcome["error"])).splitlines()[0]
@@ -313,7 +356,27 @@ def run_trial(config: dict[str, Any]) -> None:
     summary = outcome["summary"]
     info |= {"status": "done", "summary": _numbers(summary)}
     _write_json(info_path, info)
-    tune.report({**latest_metrics(run_dir / "metrics.csv"), **_numbers(summary)})
+    tune.report({**latest_metrics(metrics_csv), **_numbers(summary)})
+
+
+def _train_group(algo: str, trial: Trial, group_dir: Path, resume: bool) -> dict[str, Any]:
+    """A stacked trial: its seeds as one `--seeds` group (resumed where a try left it); the
+    summary is the seeds' mean of every number, and each seed's under `seed_<k>/`."""
+    from tdrl.multiseed import resume_seeds, train_seeds
+
+    assert trial.seeds is not None
+    if resume:
+        results = resume_seeds(group_dir, progress=False, verbose=False)
+    else:
+        fields = {k: v for k, v in trial.config.items() if k not in ("env", "seed")}
+        results = train_seeds(algo, trial.env, tuple(trial.seeds), run_dir=group_dir,
+                              progress=False, verbose=False, use_preset=False, **fields)
+    numbers = [_numbers(r.summary) for r in results]
+    summary: dict[str, Any] = {k.removeprefix("summary/"): sum(n[k] for n in numbers) / len(numbers)
+                               for k in numbers[0]}
+    for r, n in zip(results, numbers, strict=True):
+        summary |= {f"seed_{r.config.seed}/{k.removeprefix('summary/')}": v for k, v in n.items()}
+    return summary
 
 
 def _forward_metrics(worker: threading.Thread, metrics_csv: Path) -> None:
@@ -497,7 +560,8 @@ def _trial_name(trial: Any) -> str:
 def _shape(spec: SweepSpec) -> str:
     sizes = [f"{len(spec.envs)} env{'s' if len(spec.envs) > 1 else ''}"]
     sizes += [f"{len(v)} {k}" for k, v in spec.grid.items()]
-    sizes.append(f"{len(spec.seeds)} seed{'s' if len(spec.seeds) > 1 else ''}")
+    sizes.append(f"{len(spec.seeds)} seed{'s' if len(spec.seeds) > 1 else ''}"
+                 + (" stacked in each trial" if spec.stack_seeds else ""))
     return " × ".join(sizes)
 
 
@@ -524,6 +588,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--env", action="append", default=[], metavar="ID",
                    help="Gymnasium id; repeat for several envs")
     p.add_argument("--seeds", help="seeds, e.g. 0-4 or 0,1,2")
+    p.add_argument("--stack-seeds", action="store_true",
+                   help="train the seeds of each env × grid point as one trial, in one process "
+                   "with their networks stacked (`tdrl train ALGO --seeds`; sac, td3, ddpg): "
+                   "fewer trials, more env steps per CPU-second")
     p.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
                    help="a config field and its values; repeat for a Cartesian product; list "
                    "values in brackets: critic_hidden=[64,64],[256,256]")
@@ -553,7 +621,7 @@ def main(argv: list[str]) -> int:
         print("\nalgorithms: " + ", ".join(ALGOS))
         return 0
     if ns.resume is not None:
-        if algo or ns.env or ns.grid or ns.seeds or ns.out or rest:
+        if algo or ns.env or ns.grid or ns.seeds or ns.out or ns.stack_seeds or rest:
             raise UserError("--resume DIR takes no other sweep settings (they are in "
                             f"DIR/{SWEEP_FILE}); run `tdrl sweep --resume {ns.resume}`")
         spec = load_spec(ns.resume)
@@ -582,12 +650,17 @@ def main(argv: list[str]) -> int:
         raise UserError(f"--cpus-per-trial must be > 0, got {ns.cpus_per_trial:g}")
     if ns.max_failures < 0:
         raise UserError(f"--max-failures must be >= 0, got {ns.max_failures}")
+    if ns.stack_seeds:
+        check_stackable(algo, fixed)
+        if ns.track != "none":
+            raise UserError("--stack-seeds groups log to their run dirs only; drop --track, or "
+                            "drop --stack-seeds to track every seed's trial")
     grid = parse_grid(algo, ns.grid)
     seeds = parse_seeds(ns.seeds)
     envs = tuple(dict.fromkeys(ns.env))
-    trials = plan_trials(algo, envs, grid, seeds, fixed)
+    trials = plan_trials(algo, envs, grid, seeds, fixed, ns.stack_seeds)
     spec = SweepSpec(algo, envs, grid, seeds, fixed, ns.out, ns.cpus_per_trial, ns.max_failures,
-                     trials)
+                     trials, ns.stack_seeds)
     counts = run_sweep(spec, ns.address, quiet=ns.quiet, track=ns.track)
     return _finish(spec, counts)
 
