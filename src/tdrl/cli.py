@@ -56,7 +56,7 @@ def _train_parser(algo: str | None, defaults: dict[str, Any] | None, cls: type |
     p.add_argument("--run-dir", type=Path, help="where to write the run (default: runs/...)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue a run from its last checkpoint")
     p.add_argument("--seeds", metavar="LIST", help="train these seeds (e.g. 0-7 or 0,3,5) in one "
-                   "process, networks stacked (sac, td3, ddpg); each writes RUN_DIR/seed_<k>/")
+                   "process, networks stacked (sac, td3, ddpg, dqn); each writes RUN_DIR/seed_<k>/")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--track", choices=["none", "wandb"], default="none",
                    help="also log to Weights & Biases (offline unless WANDB_MODE=online; "
