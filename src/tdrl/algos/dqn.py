@@ -527,8 +527,7 @@ def train_seeds(cfgs: Sequence[Config], runs: Sequence[Run], group_dir: Path
 
 def _train_round(q_net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer,
                  sampler: UniformSampler | PrioritizedSampler | StackedSampler, cfg: Config,
-                 n_updates: int,
-                 updates: int) -> dict[str, torch.Tensor]:
+                 n_updates: int, updates: int) -> dict[str, torch.Tensor]:
     """`n_updates` gradient steps; the target net is refreshed every C of them."""
     uniform = not isinstance(sampler, PrioritizedSampler)
     if uniform:  # D does not change during a round: draw all minibatches at once (fewer ops)
