@@ -2,6 +2,7 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/learning_check.py --record            # all
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/learning_check.py --only sac td3 --seeds 0 1 2
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/learning_check.py --only sac td3 --stacked --record
 
 Each task trains the shipped preset (with the budget stated below) for every seed and reads the
 evaluations from the run's metrics.csv:
@@ -10,12 +11,17 @@ evaluations from the run's metrics.csv:
         reaches 500 (best.pt keeps that policy);
 - sac, td3: Pendulum-v1 preset at 15k steps (evaluation every 2.5k): mean final return;
 - ppo:  PPO CartPole-v1 preset (100k steps): mean final return.
+
+--stacked trains the seeds of sac / td3 as one `tdrl train ALGO --seeds` group (networks stacked
+in one process) and records `multiseed/pendulum_return_<algo>_stacked`, to set beside the
+one-seed-per-process record of the same task.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import statistics
 import sys
 import tempfile
@@ -26,7 +32,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import tdrl
-from records import command_line, write_record
+from records import RESULTS_DIR, command_line, write_record
 
 TASKS: dict[str, dict[str, Any]] = {
     "dqn": {"algo": "dqn", "env": "CartPole-v1", "overrides": {},
@@ -56,7 +62,30 @@ def eval_curve(run_dir: Path) -> tuple[list[int], list[float]]:
     return steps, returns
 
 
-def run_task(name: str, seeds: list[int], root: Path) -> dict[str, Any]:
+STACKABLE = ("sac", "td3")
+
+
+def run_stacked(name: str, seeds: list[int], root: Path) -> dict[str, Any]:
+    """The seeds as one `--seeds` group: one process, networks stacked."""
+    from tdrl.multiseed import train_seeds
+
+    task = TASKS[name]
+    curves: dict[str, list[float]] = {}
+    steps: list[int] = []
+    t0 = time.perf_counter()
+    results = train_seeds(task["algo"], task["env"], tuple(seeds), run_dir=root / f"{name}-group",
+                          progress=False, verbose=False, **task["overrides"])
+    for result in results:
+        steps, curves[str(result.config.seed)] = eval_curve(result.run_dir)
+        print(f"{name} seed {result.config.seed} (stacked): {curves[str(result.config.seed)]}",
+              flush=True)
+    return {"curves": curves, "steps": steps, "summaries": [r.summary for r in results],
+            "wall_s": time.perf_counter() - t0}
+
+
+def run_task(name: str, seeds: list[int], root: Path, stacked: bool = False) -> dict[str, Any]:
+    if stacked:
+        return run_stacked(name, seeds, root)
     task = TASKS[name]
     curves: dict[str, list[float]] = {}
     steps: list[int] = []
@@ -76,14 +105,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="+", choices=list(TASKS), default=list(TASKS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--stacked", action="store_true",
+                        help=f"train the seeds as one --seeds group ({', '.join(STACKABLE)})")
     parser.add_argument("--record", action="store_true", help="write benchmarks/results records")
     args = parser.parse_args()
+    if args.stacked and not set(args.only) <= set(STACKABLE):
+        parser.error(f"--stacked takes --only among {', '.join(STACKABLE)}")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.only:
-            out = run_task(name, args.seeds, Path(tmp))
+            out = run_task(name, args.seeds, Path(tmp), args.stacked)
             task = TASKS[name]
             finals = [c[-1] for c in out["curves"].values()]
-            command = (f"tdrl train {task['algo']} --env {task['env']} --seed S "
+            seed_flag = (f"--seeds {','.join(map(str, args.seeds))}" if args.stacked
+                         else "--seed S")
+            command = (f"tdrl train {task['algo']} --env {task['env']} {seed_flag} "
                        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in task["overrides"].items()))
             extra: dict[str, Any] = {"steps": out["steps"], "eval_return": out["curves"],
                                      "script": command_line()}
@@ -101,7 +136,14 @@ def main() -> None:
             print(f"{name}: {metric} = {value} (se {se}), {out['wall_s']:.0f} s", flush=True)
             if args.record:
                 group, rec = task["record"]
-                write_record(group, rec, title=task["title"], metric=metric, value=value, se=se,
+                title = task["title"]
+                if args.stacked:  # set beside the one-seed-per-process record of the task
+                    alone = json.loads((RESULTS_DIR / group / f"{rec}.json").read_text())
+                    extra["one_seed_per_process"] = {k: alone[k] for k in ("id", "value", "se")}
+                    group, rec = "multiseed", f"{rec}_stacked"
+                    title += (f", {len(args.seeds)} seeds stacked in one process (--seeds); "
+                              f"one seed per process: {alone['value']:.1f} ± {alone['se']:.1f}")
+                write_record(group, rec, title=title, metric=metric, value=value, se=se,
                              seeds=args.seeds, n_episodes=10, command=command,
                              wall_s=round(out["wall_s"], 1), extra=extra)
 
