@@ -22,9 +22,15 @@ TINY: dict[str, Any] = {"actor_hidden": (32, 32), "critic_hidden": (32, 32), "ba
 NETS = ("actor", "critic", "critic_targ")
 # A seed trained alone and inside a group runs the same arithmetic through batched products of
 # another batch count, which may round differently by an ulp (≈ 6e-8 at these magnitudes);
-# after 300 updates the parameters were seen to differ by ≤ 2e-7. A seed that reads another's
+# after 200 updates the parameters were seen to differ by ≤ 1e-7. A seed that reads another's
 # data, noise or gradient moves by Adam-sized steps (≈ lr = 1e-3 per update) instead.
 ATOL = 1e-5
+# Through the env loop the ulps compound: actions differ by 1e-6, the states Pendulum reaches
+# by 1e-5, and DDPG's actor, saturated at tanh ≈ ±1 where its gradients are tiny and Adam
+# scales them to full steps, was seen to part by 4e-3 between update 250 and 300 (≤ 6e-8
+# before). The loop test stops at 200 updates; `test_stacked_seed_sees_only_its_own_data`
+# compares longer on identical data, where nothing compounds.
+LOOP_STEPS = 300
 
 
 def _group(algo: str, seeds: tuple[int, ...], run_dir: Path, **kw: Any) -> list[tdrl.TrainResult]:
@@ -44,8 +50,8 @@ def _rows(run_dir: Path) -> dict[int, dict[str, str]]:
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
 def test_seed_does_not_depend_on_the_other_seeds(algo: str, tmp_path: Path) -> None:
-    alone = _group(algo, (3,), tmp_path / "alone", total_steps=400)[0]
-    among = _group(algo, (0, 3, 5), tmp_path / "among", total_steps=400)
+    alone = _group(algo, (3,), tmp_path / "alone", total_steps=LOOP_STEPS)[0]
+    among = _group(algo, (0, 3, 5), tmp_path / "among", total_steps=LOOP_STEPS)
     assert [r.config.seed for r in among] == [0, 3, 5]
     a, b = _learner(alone.run_dir), _learner(among[1].run_dir)
     for key in NETS:
@@ -113,6 +119,47 @@ def test_stacked_update_is_the_single_seed_update(algo: str) -> None:
                                        msg=f"{key}.{name}")
     # the actor did move, so the equality above is not that of two untouched networks
     assert max((a["actor"][name] - t).abs().max() for name, t in start.items()) > 1e-3
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+def test_stacked_seed_sees_only_its_own_data(algo: str) -> None:
+    """Seed 1 of a stack of three and the same seed stacked alone, given the same batches and
+    noise for it (and other batches and noise for seeds 0 and 2), stay equal to float error
+    through 200 updates: nothing of the other seeds reaches it."""
+    from tdrl.algos import ddpg, sac, td3
+    from tdrl.envs.spaces import Spaces
+    from tdrl.loops.multiseed import stack_states
+    from tdrl.replay import Batch
+
+    module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algo]
+    learner_cls = {"sac": sac.SAC, "td3": td3.TD3, "ddpg": ddpg.DDPG}[algo]
+    spaces = Spaces(obs_shape=(3,), act_low=(-2.0,), act_high=(2.0,))
+    cfg = module.Config(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=16)
+    torch.manual_seed(0)
+    learners = [learner_cls(cfg, spaces) for _ in range(3)]
+    noises = [_noise(seed) for seed in (7, 1, 9)]
+    three = module.stack_seeds(learners, spaces, lambda like: torch.stack(
+        [noise(like[k]) for k, noise in enumerate(noises)]))
+    three.load_state_dict(stack_states([lrn.state_dict() for lrn in learners]))
+    alone = module.stack_seeds([learners[1]], spaces, _noise(1))
+    alone.load_state_dict(stack_states([learners[1].state_dict()]))
+    data = torch.Generator().manual_seed(2)
+
+    def batch() -> Batch:
+        n = cfg.batch_size
+        return Batch(torch.randn(n, 3, generator=data), torch.rand(n, 1, generator=data) * 2 - 1,
+                     torch.randn(n, generator=data), torch.randn(n, 3, generator=data),
+                     (torch.rand(n, generator=data) < 0.1).float())
+
+    for _ in range(200):
+        batches = [batch() for _ in range(3)]
+        three.update(Batch(*(torch.stack(column) for column in zip(*batches, strict=True))))
+        alone.update(Batch(*(column.unsqueeze(0) for column in batches[1])))
+    a, b = alone.state_dict(), three.state_dict()
+    for key in NETS:
+        for name, t in a[key].items():
+            torch.testing.assert_close(b[key][name][1], t[0], atol=1e-6, rtol=0,
+                                       msg=f"{key}.{name}")
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
