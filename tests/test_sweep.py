@@ -66,6 +66,19 @@ def test_bad_grid_is_one_line_before_any_trial(tmp_path: Path, capsys: pytest.Ca
     assert not ray.is_initialized()
 
 
+@pytest.mark.parametrize("args, words", [
+    (["dqn", "--env", "CartPole-v1", "--prioritized", "true"], "drop --prioritized"),
+    (["sac", "--env", "Pendulum-v1", "--num-envs", "2"], "drop --num-envs"),
+])
+def test_stack_seeds_limits_are_one_line_before_any_trial(
+        args: list[str], words: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "sw"
+    assert main(["sweep", *args, "--seeds", "0-1", "--stack-seeds", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert not out.exists() and not ray.is_initialized()
+
+
 def test_seeds_parse() -> None:
     assert parse_seeds("0-4") == (0, 1, 2, 3, 4)
     assert parse_seeds("0-1,7") == (0, 1, 7)

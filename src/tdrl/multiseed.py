@@ -45,6 +45,16 @@ def _check_algo(algo: str) -> AlgoSpec:
     return spec
 
 
+def check_stackable(spec: AlgoSpec, cfg: Any) -> None:
+    """A one-line error for a config whose seeds cannot train as one group (also what
+    `tdrl sweep --stack-seeds` checks before its first trial)."""
+    if cfg.num_envs != 1:
+        raise ConfigError("--seeds gives each seed one env; drop --num-envs")
+    check = getattr(spec.load_module(), "check_seeds", None)  # what the algorithm cannot stack
+    if check is not None:
+        check(cfg)
+
+
 def is_group_dir(path: str | Path) -> bool:
     return (Path(path) / GROUP_FILE).is_file()
 
@@ -94,11 +104,7 @@ def train_seeds(algo: str, env: Any = None, seeds: tuple[int, ...] | str = (0,),
     notes: list[str] = []
     cfg = resolve_config(algo, env, config, use_preset=use_preset, notes=notes, **overrides)
     check_custom_env(cfg.env, cfg.env_kwargs)
-    if cfg.num_envs != 1:  # before any dir exists
-        raise ConfigError("--seeds gives each seed one env; drop --num-envs")
-    check = getattr(spec.load_module(), "check_seeds", None)  # what the algorithm cannot stack
-    if check is not None:
-        check(cfg)
+    check_stackable(spec, cfg)  # before any dir exists
     group_dir = Path(run_dir) if run_dir is not None else default_group_dir(algo, cfg.env, seeds)
     if is_group_dir(group_dir) or (group_dir / "config.yaml").exists():
         raise UserError(f"'{group_dir}' already holds a run; pass --resume {group_dir} to "

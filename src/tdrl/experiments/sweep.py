@@ -221,15 +221,14 @@ def trial_label(env: str, overrides: dict[str, Any], seed: int | str) -> str:
     return re.sub(r"[^A-Za-z0-9.=+_-]", "_", "_".join(parts))
 
 
-def check_stackable(algo: str, fixed: dict[str, Any]) -> None:
-    """A one-line UserError unless `--stack-seeds` can train `algo` with these settings."""
+def check_stackable(algo: str) -> None:
+    """A one-line UserError unless `--stack-seeds` can train `algo` (each config's own limits
+    are checked by `plan_trials`)."""
     from tdrl.multiseed import MULTISEED_ALGOS
 
     if algo not in MULTISEED_ALGOS:
         raise UserError(f"--stack-seeds trains {', '.join(MULTISEED_ALGOS)} as one process per "
                         f"grid point, not {algo}; drop --stack-seeds (one trial per seed)")
-    if fixed.get("num_envs", 1) != 1:
-        raise UserError("--stack-seeds gives each seed one env; drop --num-envs")
 
 
 def plan_trials(algo: str, envs: tuple[str, ...], grid: dict[str, list[Any]], seeds: tuple[int, ...],
@@ -251,6 +250,11 @@ def plan_trials(algo: str, envs: tuple[str, ...], grid: dict[str, list[Any]], se
                 raise ConfigError(f"{e} (in the trial on {env}{', ' + where if where else ''})") from None
             configs.append(to_dict(cfg))
         if stack_seeds:
+            from tdrl.multiseed import check_stackable as check_group
+            from tdrl.registry import get_algo
+
+            check_group(get_algo(algo), resolve_config(algo, env, **{**fixed, **point,
+                                                                      "seed": seeds[0]}))
             span = f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
             trials.append(Trial(trial_label(env, point, span), env, point, seeds[0], configs[0],
                                 list(seeds)))
@@ -651,7 +655,7 @@ def main(argv: list[str]) -> int:
     if ns.max_failures < 0:
         raise UserError(f"--max-failures must be >= 0, got {ns.max_failures}")
     if ns.stack_seeds:
-        check_stackable(algo, fixed)
+        check_stackable(algo)
         if ns.track != "none":
             raise UserError("--stack-seeds groups log to their run dirs only; drop --track, or "
                             "drop --stack-seeds to track every seed's trial")
