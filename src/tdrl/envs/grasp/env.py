@@ -542,9 +542,11 @@ class PandaGraspEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     Observation (dict): ``points`` (N, 3) float32, the object's accumulated cloud in the EE
     frame (metres, clipped to ±2; all zeros until the object has been seen); ``time_left`` (1,)
-    float32, (T − t)/T; optionally ``gripper_points`` (6, 3). Action: Box(-1, 1, (6,)) scaled to
-    a delta pose in the EE frame (`geometry.action_to_delta`). Privileged state (object pose,
-    EE pose) is exposed as methods for the expert only, never in the observation.
+    float32, (T − t)/T; optionally ``gripper_points`` (6, 3). With ``point_age`` the points are
+    (N, 4): the 4th value is how many steps ago the point's camera frame was taken. Action:
+    Box(-1, 1, (6,)) scaled to a delta pose in the EE frame (`geometry.action_to_delta`).
+    Privileged state (object pose, EE pose) is exposed as methods for the expert only, never
+    in the observation.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 (gym API)
