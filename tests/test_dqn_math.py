@@ -177,6 +177,29 @@ def test_hand_written_backprop_equals_autograd(kind, weighted):
         torch.testing.assert_close(g, e, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.parametrize("kind", ["huber", "mse"])
+def test_hand_written_backprop_of_stacked_seeds_equals_autograd(kind):
+    """K = 3 seeds' Q-networks stacked (`--seeds`): one loss per seed, and each seed's gradient
+    of the sum is its own, in its parameter's layout."""
+    from tdrl.algos.dqn import StackedQNetwork, dqn_loss
+    from tdrl.fast import mlp_loss_and_grads
+
+    torch.manual_seed(0)
+    net = StackedQNetwork([build_q_network(Config(hidden_sizes=(16, 8)), (3,), 4)
+                           for _ in range(3)])
+    assert net.relu_mlp is not None and len(net.relu_mlp) == 3
+    obs, act, y = torch.randn(3, 10, 3), torch.randint(0, 4, (3, 10, 1)), 3.0 * torch.randn(3, 10)
+    q_sa = net(obs).gather(-1, act).squeeze(-1)
+    loss = dqn_loss(q_sa, y, None, kind)  # (3,)
+    expected = torch.autograd.grad(loss.sum(), list(net.parameters()))
+    loss_h, q_sa_h, grads = mlp_loss_and_grads(net.relu_mlp, obs, act, y, None, kind, dqn_loss)
+    torch.testing.assert_close(loss_h, loss.detach())
+    torch.testing.assert_close(q_sa_h, q_sa.detach())
+    for g, e, p in zip(grads, expected, net.parameters(), strict=True):
+        torch.testing.assert_close(g, e, rtol=1e-6, atol=1e-7)
+        assert g.stride() == p.stride()  # the fused optimiser step needs no copy
+
+
 def test_only_plain_relu_mlps_take_the_hand_written_path():
     assert build_q_network(Config(hidden_sizes=(8,), dueling=True), (3,), 2).relu_mlp is None
     assert build_q_network(Config(network="dqn2013"), (4, 84, 84), 6).relu_mlp is None

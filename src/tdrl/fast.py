@@ -307,25 +307,37 @@ def mlp_loss_and_grads(layers: list[nn.Linear], obs: Tensor, act: Tensor, y: Ten
         ∂L/∂W_k = δ_kᵀ h_{k−1},   ∂L/∂b_k = Σ_i δ_k,i,   δ_{k−1} = δ_k W_k ⊙ [h_{k−1} > 0].
     The same numbers as autograd (tests/test_dqn_math.py), in ~2/3 of the time: at batch 64
     autograd's graph bookkeeping costs about as much as the matrix products themselves.
+
+    K seeds' networks stacked (`layers` with weight (K, out, in) and bias (K, out), obs
+    (K, B, |S|), act (K, B, 1), y (K, B)) run the same steps as batched products; the loss is
+    then one per seed and each weight's gradient comes out in its parameter's own layout.
     """
+    stacked = obs.dim() == 3
     with torch.no_grad():
         h = [obs.float()]  # h_0 .. h_{L−1}, then Q
         for k, layer in enumerate(layers):
-            z = torch.addmm(layer.bias, h[-1], layer.weight.t())
+            if stacked:
+                z = torch.baddbmm(layer.bias.unsqueeze(1), h[-1], layer.weight.transpose(1, 2))
+            else:
+                z = torch.addmm(layer.bias, h[-1], layer.weight.t())
             h.append(z.relu_() if k < len(layers) - 1 else z)
-        q = h.pop()  # (B, A)
-        q_sa = q.gather(1, act).squeeze(1)  # (B,)
+        q = h.pop()  # (..., B, A)
+        q_sa = q.gather(-1, act).squeeze(-1)  # (..., B)
         loss = loss_fn(q_sa, y, weights, kind)
         td = q_sa - y
         dl = td.clamp(-1.0, 1.0) if kind == "huber" else 2.0 * td  # ℓ'(δ): Huber's is clipped
         if weights is not None:
             dl = dl * weights
-        delta = torch.zeros_like(q).scatter_(1, act, (dl / len(td)).unsqueeze(1))  # (B, A)
+        delta = torch.zeros_like(q).scatter_(-1, act, (dl / td.shape[-1]).unsqueeze(-1))
         grads: list[Tensor] = []
         for k in range(len(layers) - 1, -1, -1):
-            grads[:0] = [delta.t().mm(h[k]), delta.sum(0)]
+            if stacked:
+                grads[:0] = [torch.bmm(delta.transpose(1, 2), h[k]), delta.sum(1)]
+            else:
+                grads[:0] = [delta.t().mm(h[k]), delta.sum(0)]
             if k > 0:  # relu' = [h > 0]
-                delta = delta.mm(layers[k].weight).masked_fill_(h[k] <= 0, 0.0)
+                delta = (torch.bmm(delta, layers[k].weight) if stacked
+                         else delta.mm(layers[k].weight)).masked_fill_(h[k] <= 0, 0.0)
     return loss, q_sa, grads
 
 

@@ -39,7 +39,7 @@ from tdrl.fast import apply_gradients, clip_grad_norm
 from tdrl.loops import multiseed
 from tdrl.loops.multiseed import StackedSampler, clip_grad_norm_per_seed
 from tdrl.loops.offpolicy import train_offpolicy
-from tdrl.nets import StackedMLP, hard_update, mlp, polyak_update
+from tdrl.nets import StackedLinear, StackedMLP, hard_update, mlp, polyak_update
 from tdrl.policy import TrainedPolicy, epsilon_greedy
 from tdrl.replay import FrameReplay, PrioritizedSampler, Sample, UniformSampler, VectorReplay
 from tdrl.run import Run
@@ -441,6 +441,10 @@ class StackedQNetwork(nn.Module):
             self.advantage = StackedMLP([n.advantage for n in nets])
         else:
             self.head = StackedMLP([n.head for n in nets])
+        # the stacked Linears of a plain ReLU MLP, in order: `update`'s hand-written backward
+        self.relu_mlp = None if nets[0].relu_mlp is None else [
+            m for m in (*self.features.children(), *self.head.children())
+            if isinstance(m, StackedLinear)]
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.features(obs.float())
