@@ -11,8 +11,9 @@ standard error over seeds, in ``benchmarks/results/grasp/``:
     python benchmarks/grasp_handover_finetune.py --runs /tmp/ft --seeds 0 1 2 --variant bc_dagger_age
 
 The ``*_age`` variants observe the last two camera frames with each point's age (env options
-``cloud_memory=2,point_age=true``): their D_expert is collected with that observation, and the
-checkpoint's first PointNet layers gain a zero-initialised column for the age.
+``cloud_memory=2,point_age=true``; ``bc_dagger_age3`` the last three): their D_expert is
+collected with that observation, and the checkpoint's first PointNet layers gain a
+zero-initialised column for the age.
 
 `--record-only` writes the records from runs already evaluated under ``--runs`` (each run's
 ``<run>.handover.json`` / ``<run>.static.json`` are `tdrl eval --json` outputs and
@@ -40,6 +41,9 @@ OBSERVATIONS = {  # name: (collect env options, dataset file, train flags)
     "age": ("motion=handover,cloud_memory=2,point_age=true", "handover_age_train300.npz",
             ["--env-kwargs", "num_points=256,include_gripper_points=true,cloud_memory=2,"
              "point_age=true"]),
+    "age3": ("motion=handover,cloud_memory=3,point_age=true", "handover_age3_train300.npz",
+             ["--env-kwargs", "num_points=256,include_gripper_points=true,cloud_memory=3,"
+              "point_age=true"]),
 }
 VARIANTS = {  # name: (title, observation, extra train flags, record name)
     "ft": ("GA-DDPG fine-tuned with moving objects", "latest", [], "ga_ddpg"),
@@ -49,6 +53,8 @@ VARIANTS = {  # name: (title, observation, extra train flags, record name)
                [], "ga_ddpg_point_age"),
     "bc_dagger_age": ("BC + DAgger fine-tuned with moving objects, last two frames with point "
                       "ages", "age", ["--use-rl", "false"], "bc_dagger_point_age"),
+    "bc_dagger_age3": ("BC + DAgger fine-tuned with moving objects, last three frames with point "
+                       "ages", "age3", ["--use-rl", "false"], "bc_dagger_point_age3"),
 }
 EVALS = {"handover": ["--env-kwargs", "motion=handover"], "static": []}
 
