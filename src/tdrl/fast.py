@@ -127,12 +127,6 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, grads: list[Tensor]) -> bo
     state = optimizer.state
     if not all(p in state for p in params):
         return False
-    # the fused kernel walks a gradient's memory in its parameter's layout, ignoring its strides
-    # (torch 2.13 on CPU): a transposed gradient, as `torch.autograd.grad` returns for a
-    # parameter used through a transposed view (`nets.StackedLinear`), would be applied
-    # transposed. backward() gives .grad its parameter's layout; `descend` gets no such promise.
-    grads = [g if g.stride() == p.stride() else torch.empty_like(p).copy_(g)
-             for p, g in zip(params, grads, strict=True)]
     moments = [state[p] for p in params]
     steps = [m["step"] for m in moments]
     # what step() runs for tensors of one device and dtype, minus its per-call regrouping
@@ -147,11 +141,17 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, grads: list[Tensor]) -> bo
 
 def apply_gradients(optimizer: torch.optim.Optimizer, grads: list[Tensor]) -> None:
     """`optimizer.step()` with `grads` as the gradients of its (single group of) parameters."""
+    params = optimizer.param_groups[0]["params"]
+    # torch 2.13's CPU fused Adam walks a gradient's memory in its parameter's layout, ignoring
+    # its strides: a transposed gradient, as `torch.autograd.grad` returns for a parameter used
+    # through a transposed view (`nets.StackedLinear`), would be applied transposed. backward()
+    # gives .grad its parameter's layout; gradients handed in here get no such promise.
+    grads = [g if g.stride() == p.stride() else torch.empty_like(p).copy_(g)
+             for p, g in zip(params, grads, strict=True)]
     if fused_adam_step(optimizer, grads):
         return
-    params = optimizer.param_groups[0]["params"]
-    for p, g in zip(params, grads, strict=True):  # in the parameter's layout (see above)
-        p.grad = g if g.stride() == p.stride() else torch.empty_like(p).copy_(g)
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g
     optimizer.step()
     for p in params:
         p.grad = None
