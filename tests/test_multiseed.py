@@ -77,6 +77,27 @@ def test_seed_does_not_depend_on_the_other_seeds(algo: str, tmp_path: Path) -> N
     assert (c["learner"]["actor"][w] - b["learner"]["actor"][w]).abs().max() > 1e-2
 
 
+def _tiny_actor_critic(algo: str) -> tuple[Any, Any, Any, Any]:
+    """(module, learner class, Pendulum-shaped spaces, a small config) of SAC, TD3 or DDPG."""
+    from tdrl.algos import ddpg, sac, td3
+    from tdrl.envs.spaces import Spaces
+
+    module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algo]
+    learner_cls = {"sac": sac.SAC, "td3": td3.TD3, "ddpg": ddpg.DDPG}[algo]
+    spaces = Spaces(obs_shape=(3,), act_low=(-2.0,), act_high=(2.0,))
+    return module, learner_cls, spaces, module.Config(actor_hidden=(32, 32),
+                                                      critic_hidden=(32, 32), batch_size=16)
+
+
+def _random_batch(gen: torch.Generator, n: int) -> Any:
+    """n random Pendulum-shaped transitions, 10% of them terminal."""
+    from tdrl.replay import Batch
+
+    return Batch(torch.randn(n, 3, generator=gen), torch.rand(n, 1, generator=gen) * 2 - 1,
+                 torch.randn(n, generator=gen), torch.randn(n, 3, generator=gen),
+                 (torch.rand(n, generator=gen) < 0.1).float())
+
+
 def _noise(seed: int) -> Any:
     """ξ / ε drawn from a generator of its own, shaped like `like` without a seed dimension."""
     gen = torch.Generator().manual_seed(seed)
@@ -89,15 +110,10 @@ def test_stacked_update_is_the_single_seed_update(algo: str) -> None:
     single-seed learner it came from, given the same batches and the same noise, stay equal
     to float error over many updates. (The tests above compare stacked seeds with stacked
     seeds, which a bug common to every stacked update would pass.)"""
-    from tdrl.algos import ddpg, sac, td3
-    from tdrl.envs.spaces import Spaces
     from tdrl.loops.multiseed import stack_states
     from tdrl.replay import Batch
 
-    module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algo]
-    learner_cls = {"sac": sac.SAC, "td3": td3.TD3, "ddpg": ddpg.DDPG}[algo]
-    spaces = Spaces(obs_shape=(3,), act_low=(-2.0,), act_high=(2.0,))
-    cfg = module.Config(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=16)
+    module, learner_cls, spaces, cfg = _tiny_actor_critic(algo)
     torch.manual_seed(0)
     single = learner_cls(cfg, spaces)
     start = {name: t.clone() for name, t in single.actor.state_dict().items()}
@@ -106,10 +122,7 @@ def test_stacked_update_is_the_single_seed_update(algo: str) -> None:
     single.randn_like = _noise(1)
     data = torch.Generator().manual_seed(2)
     for _ in range(40):
-        n = cfg.batch_size
-        batch = Batch(torch.randn(n, 3, generator=data), torch.rand(n, 1, generator=data) * 2 - 1,
-                      torch.randn(n, generator=data), torch.randn(n, 3, generator=data),
-                      (torch.rand(n, generator=data) < 0.1).float())
+        batch = _random_batch(data, cfg.batch_size)
         single.update(batch)
         stacked.update(Batch(*(column.unsqueeze(0) for column in batch)))
     a, b = single.state_dict(), stacked.state_dict()
@@ -126,15 +139,10 @@ def test_stacked_seed_sees_only_its_own_data(algo: str) -> None:
     """Seed 1 of a stack of three and the same seed stacked alone, given the same batches and
     noise for it (and other batches and noise for seeds 0 and 2), stay equal to float error
     through 200 updates: nothing of the other seeds reaches it."""
-    from tdrl.algos import ddpg, sac, td3
-    from tdrl.envs.spaces import Spaces
     from tdrl.loops.multiseed import stack_states
     from tdrl.replay import Batch
 
-    module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algo]
-    learner_cls = {"sac": sac.SAC, "td3": td3.TD3, "ddpg": ddpg.DDPG}[algo]
-    spaces = Spaces(obs_shape=(3,), act_low=(-2.0,), act_high=(2.0,))
-    cfg = module.Config(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=16)
+    module, learner_cls, spaces, cfg = _tiny_actor_critic(algo)
     torch.manual_seed(0)
     learners = [learner_cls(cfg, spaces) for _ in range(3)]
     noises = [_noise(seed) for seed in (7, 1, 9)]
@@ -144,15 +152,8 @@ def test_stacked_seed_sees_only_its_own_data(algo: str) -> None:
     alone = module.stack_seeds([learners[1]], spaces, _noise(1))
     alone.load_state_dict(stack_states([learners[1].state_dict()]))
     data = torch.Generator().manual_seed(2)
-
-    def batch() -> Batch:
-        n = cfg.batch_size
-        return Batch(torch.randn(n, 3, generator=data), torch.rand(n, 1, generator=data) * 2 - 1,
-                     torch.randn(n, generator=data), torch.randn(n, 3, generator=data),
-                     (torch.rand(n, generator=data) < 0.1).float())
-
     for _ in range(200):
-        batches = [batch() for _ in range(3)]
+        batches = [_random_batch(data, cfg.batch_size) for _ in range(3)]
         three.update(Batch(*(torch.stack(column) for column in zip(*batches, strict=True))))
         alone.update(Batch(*(column.unsqueeze(0) for column in batches[1])))
     a, b = alone.state_dict(), three.state_dict()
